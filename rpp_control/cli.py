@@ -1,0 +1,147 @@
+"""``rpp``: the command line of the stack.
+
+- ``rpp run [SCENARIO] [--duration S] [--bag PATH] [--set node.param=value ...]``: run a
+  scenario with the nodes over DDS (each its own process unless ``--in-process``),
+  write the bag, print a summary.
+- ``rpp model --q Q1 Q2 Q3 [--qdot ...]``: the report's HW1-HW5 at a state: H_e^b, H_e^0,
+  Jacobians, B, C, g, energies, the operational-space model.
+- ``rpp scenarios``: list the built-in scenarios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _table(title: str, m: np.ndarray, rows: list[str] | None = None, cols: list[str] | None = None) -> str:
+    m = np.atleast_2d(np.asarray(m, dtype=float))
+    m = np.where(np.abs(m) < 1e-13, 0.0, m)
+    rows = rows or [""] * m.shape[0]
+    cols = cols or [""] * m.shape[1]
+    width = max(12, *(len(c) + 2 for c in cols))
+    label = max(len(r) for r in rows)
+    lines = [title]
+    if any(cols):
+        lines.append(" " * (label + 2) + "".join(c.rjust(width) for c in cols))
+    for name, row in zip(rows, m):
+        lines.append("  " + name.ljust(label) + "".join(f"{v:{width}.6g}" for v in row))
+    return "\n".join(lines)
+
+
+def cmd_model(args: argparse.Namespace) -> int:
+    from rpp_sim.description import JOINT_NAMES, RppParameters
+    from rpp_sim.model import RppModel
+
+    params = RppParameters.from_yaml(args.robot) if args.robot else RppParameters()
+    model = RppModel(params)
+    q, qdot = np.array(args.q, dtype=float), np.array(args.qdot, dtype=float)
+    model.check_state(q, qdot)
+    j, xyz = list(JOINT_NAMES), ["x", "y", "z"]
+    hom = ["x", "y", "z", "1"]
+    b_a, c_a_xdot, g_a = model.operational_space(q, qdot)
+    out = [
+        f"RPP arm at q = {q.tolist()}, qdot = {qdot.tolist()}",
+        "HW1  kinematics",
+        _table("H_e^b (end effector in base frame b)", model.fk(q, "b"), hom, ["x_e", "y_e", "z_e", "p"]),
+        _table("H_e^0 (end effector in DH frame 0)", model.fk(q, "0"), hom, ["x_e", "y_e", "z_e", "p"]),
+        _table("geometric Jacobian J in frame 0 [J_P; J_O]", model.geometric_jacobian(q, "0"),
+               ["vx", "vy", "vz", "wx", "wy", "wz"], j),
+        _table("geometric Jacobian J in frame b [J_P; J_O]", model.geometric_jacobian(q, "b"),
+               ["vx", "vy", "vz", "wx", "wy", "wz"], j),
+        _table("analytical Jacobian J_A (position task, frame 0)", model.analytical_jacobian(q), xyz, j),
+        _table("Jdot_A", model.analytical_jacobian_dot(q, qdot), xyz, j),
+        f"  det J_A = {np.linalg.det(model.analytical_jacobian(q)):.6g} (= l1 + l3 + d3)",
+        "HW2  energies",
+        f"  kinetic T = {model.kinetic_energy(q, qdot):.6g} J",
+        f"  potential U = {model.potential_energy(q):.6g} J (heights from frame b; "
+        f"from frame 0: {model.potential_energy(q) - params.g * params.l0 * (params.m1 + params.m2 + params.m3):.6g} J)",
+        "HW3/HW4  dynamics (B qdd + C qd + g = tau; RNE agrees)",
+        _table("B(q)", model.inertia(q), j, j),
+        _table("C(q, qdot)", model.coriolis(q, qdot), j, j),
+        _table("g(q)", model.gravity(q)[None, :], ["g"], j),
+        _table("C qdot + g (= RNEA with qdd = 0)", model.inverse_dynamics(q, qdot, np.zeros(3))[None, :], ["n"], j),
+        "HW5  operational space (frame 0)",
+        _table("B_A", b_a, xyz, xyz),
+        _table("C_A xdot", c_a_xdot[None, :], ["C_A xdot"], xyz),
+        _table("g_A", g_a[None, :], ["g_A"], xyz),
+    ]
+    print("\n".join(out))
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .harness import Harness, RunError
+    from .scenario import Scenario
+
+    scenario = Scenario.load(args.scenario).with_overrides(args.set or [])
+    bag = Path(args.bag) if args.bag else Path("runs") / f"{scenario.name}.mcap"
+    print(f"running '{scenario.name}': {scenario.description} ({args.duration or scenario.duration} s sim time)",
+          flush=True)
+    try:
+        with Harness() as harness:
+            result = harness.run(scenario, duration=args.duration, bag=bag, processes=not args.in_process)
+    except RunError as exc:
+        print(f"run failed: {exc}", file=sys.stderr)
+        return 1
+    s = result.summary()
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0 if s["status"] == "done" else 1
+    fmt = lambda v: "[" + ", ".join(f"{x:.3g}" for x in v) + "]"  # noqa: E731
+    print(f"status            {s['status']}\n"
+          f"steps             {s['steps']} ({s['sim_time_s']:.3f} s sim time in {s['wall_time_s']:.2f} s wall, "
+          f"real-time factor {s['real_time_factor']:.2f})\n"
+          f"final |error|     {fmt(s['final_error'])}\n"
+          f"max |error|       {fmt(s['max_error'])}\n"
+          f"max |torque|      {fmt(s['max_torque'])}\n"
+          f"dropped commands  {s['dropped_commands']}\n"
+          f"bag               {s['bag']}")
+    return 0 if s["status"] == "done" else 1
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from .scenario import Scenario, available_scenarios
+
+    for name in available_scenarios():
+        sc = Scenario.load(name)
+        print(f"{name:40s} {sc.duration:5.1f} s  {sc.description}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rpp", description="RPP manipulator control stack (ROS 2 Jazzy)")
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run a scenario over DDS and record a bag")
+    run.add_argument("scenario", nargs="?", default=None, help="scenario name or YAML path (default: exp1_joint_pd_step)")
+    run.add_argument("--duration", type=float, default=None, help="sim time to run, s (default: the scenario's)")
+    run.add_argument("--bag", default=None, help="MCAP file to write (default: runs/<scenario>.mcap)")
+    run.add_argument("--set", action="append", metavar="NODE.PARAM=VALUE", help="override a parameter (repeatable)")
+    run.add_argument("--in-process", action="store_true", help="run the nodes in this process on one executor")
+    run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    run.set_defaults(func=cmd_run)
+    model = sub.add_parser("model", help="print the kinematic and dynamic model at a state (HW1-HW5)")
+    model.add_argument("--q", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("THETA1", "D2", "D3"))
+    model.add_argument("--qdot", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("DTHETA1", "DD2", "DD3"))
+    model.add_argument("--robot", default=None, help="robot parameter YAML (default: config/robot.yaml)")
+    model.set_defaults(func=cmd_model)
+    scen = sub.add_parser("scenarios", help="list the built-in scenarios")
+    scen.set_defaults(func=cmd_scenarios)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"rpp: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,187 @@
+"""``rpp_controller``: the controller node, one node for every control law.
+
+Subscribes ``/joint_states`` (and ``/rpp/contact_wrench`` for laws that need h_e),
+calls the law selected by the parameter ``controller`` (see :data:`~rpp_control.laws.LAWS`)
+and publishes ``/rpp/effort_command`` stamped with the state it answers, plus the
+reference it tracks and its error (``/rpp/controller/reference``, ``/rpp/controller/error``)
+so that bags show them.
+
+Parameters: ``controller`` (live: switching is bumpless, the new law's state is seeded
+from the last measurement); ``<law>.<gain>`` and ``<law>.<option>`` for every law (live);
+``reference.*`` (live; see :func:`~rpp_control.trajectory.make_reference`; ``reference.type:
+topic`` follows ``/rpp/reference_command``); ``model_mass_scale`` (read-only: the controller's
+own model may be wrong on purpose, report experiment 7).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from rpp_msgs_py import convert, topics
+from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
+from rpp_sim.description import RppParameters
+from rpp_sim.model import RppModel
+
+from .laws import LAWS, ControlLaw, RobotState
+from .trajectory import REFERENCE_TYPES, JointReference, ReferenceGenerator, make_reference
+
+REFERENCE_KEYS = ("type", "q_initial", "q_final", "t_step", "offset", "amplitude", "omega", "times", "waypoints")
+
+
+def parameter_specs() -> list[ParamSpec]:
+    """The controller's parameters (ros__parameters of node ``rpp_controller``)."""
+    specs = [
+        ParamSpec("controller", "str", "joint_pd", "the control law", choices=tuple(LAWS)),
+        ParamSpec("robot_parameters_file", "str", "", "robot YAML the controller's model is built from "
+                  "(empty: config/robot.yaml)", read_only=True),
+        floats_spec("model_mass_scale", (1.0, 1.0, 1.0), "factor on each link mass in the controller's model",
+                    read_only=True, length=3, minimum=1e-3),
+        ParamSpec("reference.type", "str", "step", "reference generator", choices=REFERENCE_TYPES),
+        floats_spec("reference.q_initial", (0.0, 0.0, 0.0), "step: q_d before t_step", length=3),
+        floats_spec("reference.q_final", (0.0, 0.0, 0.0), "step: q_d from t_step on", length=3),
+        float_spec("reference.t_step", 0.0, "step: switching time, s", minimum=0.0, maximum=1e6),
+        floats_spec("reference.offset", (0.0, 0.0, 0.0), "sinusoid/square: offset", length=3),
+        floats_spec("reference.amplitude", (0.0, 0.0, 0.0), "sinusoid/square: amplitude", length=3),
+        floats_spec("reference.omega", (1.0, 1.0, 1.0), "sinusoid/square: angular frequency, rad/s", length=3,
+                    minimum=0.0),
+        floats_spec("reference.times", (0.0, 1.0), "cubic/quintic: waypoint times, s (increasing)"),
+        floats_spec("reference.waypoints", (0.0,) * 6, "cubic/quintic: one row of joint values per time, "
+                    "flattened (len = 3 x len(times))"),
+    ]
+    for law in LAWS.values():
+        for g in law.gains:
+            specs.append(floats_spec(f"{law.name}.{g.name}", g.default, f"{law.name}: {g.description}",
+                                     length=len(g.default), minimum=g.minimum))
+        for o in law.options:
+            kind = "bool" if isinstance(o.default, bool) else "str"
+            specs.append(ParamSpec(f"{law.name}.{o.name}", kind, o.default, f"{law.name}: {o.description}",
+                                   choices=o.choices))
+    return specs
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Validated controller settings: the law, its gains and options, the reference generator."""
+
+    law: ControlLaw
+    gains: Mapping[str, np.ndarray]
+    options: Mapping[str, Any]
+    reference: ReferenceGenerator | None     # None: follow the reference topic
+
+
+def controller_config(values: Mapping[str, Any], model: RppModel) -> ControllerConfig:
+    """Build (and so validate) the configuration the parameter values describe."""
+    law = LAWS[values["controller"]]
+    gains = {g.name: np.asarray(values[f"{law.name}.{g.name}"]) for g in law.gains}
+    options = {o.name: values[f"{law.name}.{o.name}"] for o in law.options}
+    ref_cfg = {k: values[f"reference.{k}"] for k in REFERENCE_KEYS}
+    reference = make_reference(ref_cfg, model.nq, model.q_min, model.q_max)
+    return ControllerConfig(law, gains, options, reference)
+
+
+class ControllerNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("rpp_controller", **kwargs)
+        self.model: RppModel | None = None
+        self.params = ParameterTable(self, parameter_specs(), self._build, self._on_change)
+        self.law_state: Any = None
+        self._seed_pending = True            # seed the law's state from the next measurement
+        self._pending: tuple[JointState, np.ndarray, np.ndarray] | None = None  # awaiting its wrench
+        self._wrenches: dict[int, np.ndarray] = {}
+        self._topic_reference = JointReference(np.zeros(3), np.zeros(3), np.zeros(3))
+        self.commands_sent = 0
+        self.command_pub = self.create_publisher(JointState, topics.EFFORT_COMMAND, topics.STREAM_QOS)
+        self.reference_pub = self.create_publisher(JointState, topics.CONTROLLER_REFERENCE, topics.STREAM_QOS)
+        self.error_pub = self.create_publisher(JointState, topics.CONTROLLER_ERROR, topics.STREAM_QOS)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, topics.STREAM_QOS)
+        self.create_subscription(WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench, topics.STREAM_QOS)
+        self.create_subscription(JointState, topics.REFERENCE_COMMAND, self._on_reference, topics.STREAM_QOS)
+
+    def _build(self, values: Mapping[str, Any]) -> ControllerConfig:
+        if self.model is None:
+            params = RppParameters.from_yaml(values["robot_parameters_file"] or None)
+            self.model = RppModel(params.with_mass_scale(values["model_mass_scale"]))
+        return controller_config(values, self.model)
+
+    def _on_change(self, config: ControllerConfig, changed: set[str]) -> None:
+        if "controller" in changed:
+            self._seed_pending = True
+            self.get_logger().info(f"switched to controller '{config.law.name}'")
+
+    # --- inputs ----------------------------------------------------------------
+    def _on_reference(self, msg: JointState) -> None:
+        try:
+            a = convert.joint_arrays(msg, self.model.joint_names, ("position",), optional=("velocity", "effort"))
+        except convert.MessageError as exc:
+            self.get_logger().warning(f"dropped reference: {exc}", throttle_duration_sec=1.0)
+            return
+        zero = np.zeros(self.model.nq)
+        self._topic_reference = JointReference(
+            a["position"], zero if a["velocity"] is None else a["velocity"], zero if a["effort"] is None else a["effort"])
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        stamp = convert.time_ns(msg.header.stamp)
+        self._wrenches[stamp] = convert.wrench_force(msg)
+        while len(self._wrenches) > 100:
+            self._wrenches.pop(next(iter(self._wrenches)))
+        if self._pending is not None and convert.time_ns(self._pending[0].header.stamp) == stamp:
+            pending, self._pending = self._pending, None
+            self._control(*pending)
+
+    def _on_state(self, msg: JointState) -> None:
+        try:
+            a = convert.joint_arrays(msg, self.model.joint_names)
+        except convert.MessageError as exc:
+            self.get_logger().warning(f"ignored joint state: {exc}", throttle_duration_sec=1.0)
+            return
+        if self.params.config.law.needs_wrench and convert.time_ns(msg.header.stamp) not in self._wrenches:
+            self._pending = (msg, a["position"], a["velocity"])   # computed when its wrench arrives
+            return
+        self._control(msg, a["position"], a["velocity"])
+
+    # --- the control step ------------------------------------------------------
+    def _control(self, msg: JointState, q: np.ndarray, qdot: np.ndarray) -> None:
+        cfg = self.params.config
+        stamp = convert.time_ns(msg.header.stamp)
+        t = stamp * 1e-9
+        state = RobotState(t, q, qdot, self._wrenches.get(stamp, np.zeros(3)))
+        if self._seed_pending:
+            self.law_state = cfg.law.initial_state(self.model, state)
+            self._seed_pending = False
+        ref = self._topic_reference if cfg.reference is None else cfg.reference.sample(t)
+        out = cfg.law.compute(self.model, state, ref, cfg.gains, cfg.options, self.law_state)
+        self.law_state = out.internal
+        names = self.model.joint_names
+        command = convert.joint_state(names, t, effort=out.tau)
+        command.header.stamp = msg.header.stamp
+        self.command_pub.publish(command)
+        self.commands_sent += 1
+        axes = names if cfg.law.space == "joint" else ("x", "y", "z")
+        self.reference_pub.publish(convert.joint_state(names, t, ref.q, ref.qdot, ref.qddot))
+        self.error_pub.publish(convert.joint_state(axes, t, out.error, out.error_dot))
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv)
+    node = ControllerNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

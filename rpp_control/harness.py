@@ -1,0 +1,350 @@
+"""The launch-free harness: start the graph, run a scenario, get the signals back.
+
+Part of the public API, so users test their own controllers and scenarios the way
+the project tests its own::
+
+    from rpp_control.harness import Harness
+    from rpp_control.scenario import Scenario
+
+    with Harness() as h:                       # leases a ROS domain, localhost-only DDS
+        result = h.run(Scenario.load("exp1_joint_pd_step"))
+    result.q[-1], result.summary()
+
+``Harness.start`` gives a :class:`LiveRun` to act during a run (switch a law through
+the parameter services ``ros2 param set`` uses, call the simulator's services).
+The nodes run in this process on one executor (``processes=False``) or each as its
+own process (``processes=True``, started like ``ros2 run`` does, with
+``--ros-args --params-file``). Either way a recorder writes the run's MCAP bag and
+the returned signals are read back from that bag. pytest fixtures are in
+:mod:`rpp_control.pytest_plugin`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import rclpy
+import yaml
+from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.srv import GetParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from rpp_msgs_py import topics
+from rpp_msgs_py.bag import read_bag
+from rpp_msgs_py.dds import DomainLease, localhost_env, restrict_to_localhost
+
+from .scenario import Scenario
+
+#: Every topic of a run, recorded by default (parameter events show gain changes and switches).
+RUN_TOPICS = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
+              topics.ROBOT_DESCRIPTION, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR, topics.SIM_STATUS,
+              topics.REFERENCE_COMMAND, "/parameter_events", "/rosout")
+
+NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.controller_node",
+                "rpp_recorder": "rpp_msgs_py.recorder_node"}
+
+
+class RunError(RuntimeError):
+    """A run that did not complete: the simulator failed, timed out, or a node died."""
+
+
+@dataclass
+class RunResult:
+    """What a run produced: the bag, the simulator's final status and the signals as arrays
+    (one row per /joint_states message; t in sim seconds)."""
+
+    scenario: Scenario
+    bag: Path
+    status: dict[str, Any]
+    wall_time: float
+    signals: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return int(self.status["steps"])
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.signals["joint_states"]["t"]
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.signals["joint_states"]["position"]
+
+    @property
+    def qdot(self) -> np.ndarray:
+        return self.signals["joint_states"]["velocity"]
+
+    @property
+    def effort(self) -> np.ndarray:
+        return self.signals["joint_states"]["effort"]
+
+    @property
+    def command(self) -> np.ndarray:
+        return self.signals["effort_command"]["effort"]
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.signals["controller_error"]["position"]
+
+    @property
+    def q_d(self) -> np.ndarray:
+        return self.signals["controller_reference"]["position"]
+
+    def summary(self) -> dict[str, Any]:
+        """Final and max |error| per axis, max |torque| per joint, steps, real-time factor."""
+        err, tau = np.abs(self.error), np.abs(self.command)
+        sim_time = self.steps * float(self.scenario.parameters["rpp_sim"].get("dt", 1e-3))
+        return {
+            "scenario": self.scenario.name, "status": self.status["status"], "steps": self.steps,
+            "sim_time_s": sim_time, "wall_time_s": self.wall_time,
+            "real_time_factor": sim_time / self.wall_time if self.wall_time > 0 else float("nan"),
+            "final_error": err[-1].tolist(), "max_error": err.max(axis=0).tolist(),
+            "max_torque": tau.max(axis=0).tolist(), "dropped_commands": self.status.get("dropped_commands", 0),
+            "bag": str(self.bag),
+        }
+
+
+def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
+    """The numeric topics of a run's bag as arrays: for JointState topics t, position,
+    velocity, effort; for the wrench t and force (N x 3)."""
+    messages = read_bag(bag)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for topic in (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR):
+        rows = [m for _, m in messages.get(topic, [])]
+        key = topic.rsplit("/", 2)[-2] + "_" + topic.rsplit("/", 1)[-1] if topic.startswith("/rpp/controller") \
+            else topic.rsplit("/", 1)[-1]
+        out[key] = {
+            "t": np.array([r.header.stamp.sec + 1e-9 * r.header.stamp.nanosec for r in rows]),
+            **{f: np.array([list(getattr(r, f)) for r in rows], dtype=float) for f in ("position", "velocity", "effort")},
+        }
+    wrenches = [m for _, m in messages.get(topics.CONTACT_WRENCH, [])]
+    out["contact_wrench"] = {
+        "t": np.array([r.header.stamp.sec + 1e-9 * r.header.stamp.nanosec for r in wrenches]),
+        "force": np.array([[r.wrench.force.x, r.wrench.force.y, r.wrench.force.z] for r in wrenches]).reshape(-1, 3),
+    }
+    return out
+
+
+def _params_file(scenario: Scenario, duration: float, path: Path, processes: bool, bag: Path) -> Path:
+    sim = {"duration": duration, "min_subscribers": 2, **scenario.node_parameters("rpp_sim")}
+    sim["exit_on_done"] = processes
+    doc = {
+        "rpp_sim": {"ros__parameters": sim},
+        "rpp_controller": {"ros__parameters": scenario.node_parameters("rpp_controller")},
+        "rpp_recorder": {"ros__parameters": {"output": str(bag), "topics": list(RUN_TOPICS)}},
+    }
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+class LiveRun:
+    """A run in progress. A probe node in the harness's context follows /clock and the
+    simulator's status and owns the clients used to act on the graph."""
+
+    def __init__(self, harness: "Harness", scenario: Scenario, duration: float, bag: Path, processes: bool,
+                 timeout: float) -> None:
+        self.harness, self.scenario, self.duration, self.bag = harness, scenario, duration, bag
+        self.processes, self.timeout = processes, timeout
+        self.context = harness.context
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.sim_time = 0.0
+        self.status: dict[str, Any] = {"status": "starting", "steps": 0}
+        self.nodes: dict[str, Any] = {}
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._clients: dict[tuple[str, str], Any] = {}
+        self.probe = rclpy.create_node(f"rpp_harness_probe_{os.getpid()}", context=self.context)
+        self.probe.create_subscription(Clock, topics.CLOCK, self._on_clock, topics.STREAM_QOS)
+        self.probe.create_subscription(String, topics.SIM_STATUS, self._on_status, topics.LATCHED_QOS)
+        self.executor.add_node(self.probe)
+        self.params_file = _params_file(scenario, duration, bag.with_suffix(".params.yaml"), processes, bag)
+        self._started = time.monotonic()
+        self._start_nodes()
+
+    # --- start / stop ------------------------------------------------------------
+    def _start_nodes(self) -> None:
+        if self.processes:
+            env = localhost_env(self.harness.domain_id)
+            for name in ("rpp_recorder", "rpp_controller", "rpp_sim"):
+                self.procs[name] = subprocess.Popen(
+                    [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file", str(self.params_file)],
+                    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            return
+        from rpp_msgs_py.recorder_node import RecorderNode
+        from rpp_sim.sim_node import SimNode
+
+        from .controller_node import ControllerNode
+
+        doc = yaml.safe_load(self.params_file.read_text())
+        for name, cls in (("rpp_recorder", RecorderNode), ("rpp_controller", ControllerNode), ("rpp_sim", SimNode)):
+            overrides = [Parameter(k, value=v) for k, v in doc[name]["ros__parameters"].items()]
+            node = cls(context=self.context, parameter_overrides=overrides)
+            self.nodes[name] = node
+            self.executor.add_node(node)
+
+    def _on_clock(self, msg: Clock) -> None:
+        self.sim_time = msg.clock.sec + 1e-9 * msg.clock.nanosec
+
+    def _on_status(self, msg: String) -> None:
+        self.status = json.loads(msg.data)
+
+    @property
+    def finished(self) -> bool:
+        return self.status["status"] in ("done", "failed")
+
+    def _check_alive(self) -> None:
+        for name, proc in self.procs.items():
+            if proc.poll() is not None and not (name == "rpp_sim" and proc.returncode == 0):
+                if name == "rpp_sim" and self.finished:
+                    continue
+                raise RunError(f"node {name} exited with code {proc.returncode}:\n{proc.stdout.read()[-3000:]}")
+        if time.monotonic() - self._started > self.timeout:
+            raise RunError(f"run of '{self.scenario.name}' did not finish within {self.timeout:.0f} s wall time "
+                           f"(sim time {self.sim_time:.3f} s, status {self.status})")
+
+    def spin_until(self, predicate: Callable[[], bool]) -> None:
+        """Spin the executor until ``predicate()`` holds, the run fails, or the timeout."""
+        while not predicate():
+            self.executor.spin_once(timeout_sec=0.01)
+            self._check_alive()
+            if self.status["status"] == "failed":
+                raise RunError(f"simulator failed: {self.status.get('reason', '')}")
+
+    def spin_until_sim_time(self, t: float) -> None:
+        self.spin_until(lambda: self.sim_time >= t or self.finished)
+
+    # --- acting on the graph (the services ros2 param set / ros2 service call use) ---
+    def _call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:
+        client = self._clients.get((srv_type.__name__, name))
+        if client is None:
+            client = self._clients[(srv_type.__name__, name)] = self.probe.create_client(srv_type, name)
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            self.executor.spin_once(timeout_sec=0.01)
+            if time.monotonic() > deadline:
+                raise RunError(f"service {name} is not available")
+        future = client.call_async(request)
+        self.spin_until(future.done)
+        return future.result()
+
+    def set_parameters(self, node: str, **values: Any) -> list[SetParametersResult]:
+        """Set parameters of a node through its ``~/set_parameters`` service; one result per value."""
+        request = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+        return list(self._call(SetParameters, f"/{node}/set_parameters", request).results)
+
+    def get_parameters(self, node: str, *names: str) -> list[Any]:
+        response = self._call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=list(names)))
+        return [parameter_value_to_python(v) for v in response.values]
+
+    def trigger(self, service: str) -> Trigger.Response:
+        """Call a std_srvs/Trigger service, e.g. ``/rpp_sim/pause``."""
+        return self._call(Trigger, service, Trigger.Request())
+
+    # --- the end -------------------------------------------------------------------
+    def finish(self) -> RunResult:
+        """Run to the end of the scenario, stop every node, return the signals from the bag."""
+        self.spin_until(lambda: self.finished)
+        wall = time.monotonic() - self._started
+        steps = int(self.status["steps"])
+        if self.processes:
+            self._wait_recorder_drained()
+        else:
+            recorder = self.nodes["rpp_recorder"]
+            deadline = time.monotonic() + 10.0
+            while recorder.message_counts().get(topics.JOINT_STATES, 0) < steps and time.monotonic() < deadline:
+                self.executor.spin_once(timeout_sec=0.01)
+        self.close()
+        return RunResult(self.scenario, self.bag, dict(self.status), wall, load_signals(self.bag))
+
+    def _wait_recorder_drained(self) -> None:
+        self.executor.spin_once(timeout_sec=0.0)
+        time.sleep(0.5)   # delivery to the recorder process: reliable, so well within this
+        proc = self.procs["rpp_recorder"]
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise RunError("the recorder did not close its bag within 20 s of SIGINT")
+
+    def close(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        for proc in self.procs.values():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for name in ("rpp_sim", "rpp_controller", "rpp_recorder"):
+            node = self.nodes.pop(name, None)
+            if node is not None:
+                if name == "rpp_recorder":
+                    node.close()
+                self.executor.remove_node(node)
+                node.destroy_node()
+        self.executor.remove_node(self.probe)
+        self.probe.destroy_node()
+        self.executor.shutdown(timeout_sec=0)
+
+    def __enter__(self) -> "LiveRun":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.nodes or any(p.poll() is None for p in self.procs.values()):
+            self.close()
+
+
+class Harness:
+    """Owns a leased ROS domain (localhost-only discovery) and an rclpy context for runs."""
+
+    def __init__(self, workdir: str | Path | None = None) -> None:
+        restrict_to_localhost()
+        self._lease = DomainLease()
+        self.domain_id = self._lease.acquire()
+        self._tmp = tempfile.TemporaryDirectory(prefix="rpp_run_") if workdir is None else None
+        self.workdir = Path(workdir) if workdir is not None else Path(self._tmp.name)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, domain_id=self.domain_id)
+        self._runs = 0
+
+    def start(self, scenario: Scenario, *, duration: float | None = None, bag: str | Path | None = None,
+              processes: bool = False, timeout: float = 300.0) -> LiveRun:
+        """Start the graph for ``scenario``; the returned LiveRun ends with :meth:`LiveRun.finish`."""
+        self._runs += 1
+        bag = Path(bag) if bag is not None else self.workdir / f"{scenario.name}_{self._runs}.mcap"
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        return LiveRun(self, scenario, duration or scenario.duration, bag, processes, timeout)
+
+    def run(self, scenario: Scenario, **kwargs: Any) -> RunResult:
+        """Run ``scenario`` to its end (see :meth:`start` for the options)."""
+        with self.start(scenario, **kwargs) as live:
+            return live.finish()
+
+    def close(self) -> None:
+        self.context.try_shutdown()
+        self._lease.release()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+
+    def __enter__(self) -> "Harness":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

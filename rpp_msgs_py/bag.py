@@ -1,0 +1,472 @@
+"""rosbag2-compatible MCAP bags: writing, crash recovery and reading back.
+
+The file layout follows the checklist in ``shared/reference/mcap.md`` (cited below
+as "item N"). The writer works from serialized CDR bytes and type names only, so it
+needs no rclpy; rclpy is imported lazily by :func:`read_bag` to deserialize.
+
+- :class:`BagWriter` writes a chunked, indexed MCAP file with profile ``ros2``, one
+  ``ros2msg`` Schema per type, ``cdr`` channels carrying ``offered_qos_profiles`` and
+  ``topic_type_hash``, and a ``rosbag2`` metadata record at close. Chunks are handed
+  to the OS as soon as they are complete, so a killed process loses at most the open
+  chunk (item 28).
+- :func:`recover` turns a file cut short by SIGKILL into a complete one.
+- :func:`read_bag` returns ``{topic: [(log_time_ns, message), ...]}``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import re
+import struct
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import IO, TYPE_CHECKING, Any, Iterator, Mapping, Sequence
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, IndexType, Writer
+
+if TYPE_CHECKING:
+    from rclpy.qos import QoSProfile
+
+#: rosbag2 Jazzy's default chunk size (mcap.md, key facts).
+DEFAULT_CHUNK_SIZE = 768 * 1024
+#: A chunk is closed and flushed once it spans this much log time (item 28).
+DEFAULT_FLUSH_PERIOD_NS = 1_000_000_000
+LIBRARY = "rpp_control"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+_TYPE_NAME = re.compile(r"^[A-Za-z0-9_]+/msg/[A-Za-z0-9_]+$")  # item 9
+_TYPE_HASH = re.compile(r"^RIHS01_[0-9a-f]{64}$")  # item 16
+# rosbag2's field-type pattern (rosbag2_cpp local_message_definition_source.cpp).
+_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
+_RESOURCE = re.compile(r"^([a-zA-Z][a-zA-Z0-9_]*)/(?:([a-zA-Z][a-zA-Z0-9_]*)/)?([a-zA-Z][a-zA-Z0-9_]*)$")
+_PRIMITIVES = frozenset(
+    "bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string".split()
+)
+_SECTION_RULE = "=" * 80
+# Message record = opcode (1) + length (8) + channel (2) + sequence (4) + two times (16).
+_MESSAGE_RECORD_OVERHEAD = 31
+# Little-endian (we produce) and big-endian plain CDR encapsulation headers (item 19).
+_CDR_HEADERS = (b"\x00\x01\x00\x00", b"\x00\x00\x00\x00")
+
+
+def share_directory(package: str) -> Path:
+    """The ``share/<package>`` directory holding a ROS package's ``msg/`` files.
+
+    Uses the ament index when ``AMENT_PREFIX_PATH`` knows the package, else the
+    ``share`` directory of this Python environment (where the message wheels put
+    them). Raises ``LookupError`` when neither has it.
+    """
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return Path(get_package_share_directory(package))
+    except (ImportError, LookupError, OSError):  # not installed / unknown / no AMENT_PREFIX_PATH
+        pass
+    candidate = Path(sys.prefix) / "share" / package
+    if candidate.is_dir():
+        return candidate
+    raise LookupError(f"no share directory for ROS package {package!r}")
+
+
+def _split_resource(name: str) -> tuple[str, str, str]:
+    """``pkg/Type`` or ``pkg/msg/Type`` -> (package, interface namespace, type)."""
+    match = _RESOURCE.match(name)
+    if match is None:
+        raise LookupError(f"not a ROS message type name: {name!r}")
+    package, namespace, base = match.groups()
+    return package, namespace or "msg", base
+
+
+def _read_msg_file(name: str) -> tuple[str, str]:
+    """(verbatim .msg text, package) of a message type, ``LookupError`` if absent."""
+    package, namespace, base = _split_resource(name)
+    path = share_directory(package) / namespace / f"{base}.msg"
+    try:
+        return path.read_bytes().decode("utf-8"), package
+    except FileNotFoundError:
+        raise LookupError(f"no .msg definition for {name!r} at {path}") from None
+
+
+def _dependencies(text: str, package: str) -> list[str]:
+    """Non-primitive field types of one .msg text, as written (relative names get
+    the file's package), sorted and unique like rosbag2's ``std::set``."""
+    found = set()
+    for match in _FIELD_TYPE.finditer(text):
+        type_name = match.group(1)
+        if type_name in _PRIMITIVES:
+            continue
+        found.add(type_name if "/" in type_name else f"{package}/{type_name}")
+    return sorted(found)
+
+
+def message_definition(type_name: str) -> str:
+    """The complete ``ros2msg`` definition of a type, laid out as rosbag2 does
+    (items 11-12): the root .msg text verbatim, then every dependency depth first,
+    each once, as ``\\n`` + 80 ``=`` + ``\\nMSG: pkg/Type\\n`` + its .msg text.
+
+    Raises ``LookupError`` when a .msg file cannot be found.
+    """
+    seen: set[str] = set()
+
+    def expand(name: str) -> str:
+        text, package = _read_msg_file(name)
+        parts = [text]
+        for dependency in _dependencies(text, package):
+            if dependency not in seen:
+                seen.add(dependency)
+                parts.append(f"\n{_SECTION_RULE}\nMSG: {dependency}\n{expand(dependency)}")
+        return "".join(parts)
+
+    return expand(type_name)
+
+
+def type_hash_from_share(type_name: str) -> str:
+    """The ``RIHS01_...`` hash of a type from ``share/<pkg>/msg/<Type>.json`` (item 16)."""
+    package, namespace, base = _split_resource(type_name)
+    path = share_directory(package) / namespace / f"{base}.json"
+    try:
+        hashes = json.loads(path.read_text(encoding="utf-8"))["type_hashes"]
+    except FileNotFoundError:
+        raise LookupError(f"no type description for {type_name!r} at {path}") from None
+    canonical = f"{package}/{namespace}/{base}"
+    for entry in hashes:
+        if entry["type_name"] == canonical:
+            return str(entry["hash_string"])
+    raise LookupError(f"{path} has no hash for {canonical!r}")
+
+
+def message_class(type_name: str) -> type:
+    """The generated Python class of ``pkg/msg/Type`` (imports ``pkg.msg``).
+    Raises ``LookupError`` when the package or type is not installed."""
+    package, namespace, base = _split_resource(type_name)
+    try:
+        return getattr(importlib.import_module(f"{package}.{namespace}"), base)
+    except (ImportError, AttributeError) as error:
+        raise LookupError(f"no Python message class for {type_name!r}: {error}") from None
+
+
+def _duration(duration: Any) -> dict[str, int]:
+    sec, nsec = divmod(int(duration.nanoseconds), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def qos_profile_to_dict(profile: QoSProfile) -> dict[str, Any]:
+    """One rclpy QoS profile as a rosbag2 v9 ``offered_qos_profiles`` entry (item 15):
+    policies by their short keys, durations as ``{sec, nsec}`` (infinite is
+    9223372036 / 854775807, what rclpy reports for an infinite duration)."""
+    return {
+        "history": profile.history.short_key,
+        "depth": int(profile.depth),
+        "reliability": profile.reliability.short_key,
+        "durability": profile.durability.short_key,
+        "deadline": _duration(profile.deadline),
+        "lifespan": _duration(profile.lifespan),
+        "liveliness": profile.liveliness.short_key,
+        "liveliness_lease_duration": _duration(profile.liveliness_lease_duration),
+        "avoid_ros_namespace_conventions": bool(profile.avoid_ros_namespace_conventions),
+    }
+
+
+def _dump_yaml(value: Any) -> str:
+    return yaml.safe_dump(value, sort_keys=False, default_flow_style=False)
+
+
+@dataclass
+class _Topic:
+    name: str
+    type_name: str
+    channel_id: int
+    offered_qos: list[dict[str, Any]]
+    type_hash: str
+    message_count: int = field(default=0)
+
+
+class BagWriter:
+    """Writes one rosbag2-compatible MCAP file from serialized CDR messages.
+
+    Usage::
+
+        with BagWriter("run.mcap") as bag:
+            bag.add_topic("/joint_states", "sensor_msgs/msg/JointState",
+                          offered_qos=[qos_profile_to_dict(p) for p in publisher_qos])
+            bag.write("/joint_states", cdr_bytes, log_time_ns=t_rx, publish_time_ns=t_tx)
+
+    A chunk is closed, together with its message indexes, when it holds
+    ``chunk_size`` bytes of messages or spans ``flush_period_ns`` of log time, or
+    when :meth:`flush` is called; each closed chunk is handed to the OS at once, so
+    a SIGKILL loses at most the open chunk (item 28). Topics may be added at any
+    time; their Schema and Channel records go into the next chunk. Not thread-safe.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        flush_period_ns: int = DEFAULT_FLUSH_PERIOD_NS,
+        library: str = LIBRARY,
+    ) -> None:
+        if chunk_size < 1 or flush_period_ns < 1:
+            raise ValueError("chunk_size and flush_period_ns must be positive")
+        self.path = Path(path)
+        self._chunk_size = chunk_size
+        self._flush_period_ns = flush_period_ns
+        self._file: IO[bytes] = open(self.path, "wb")
+        # The writer never closes chunks by itself (chunk_size=maxsize): this class
+        # decides, so that every closed chunk is also flushed to the OS.
+        self._mcap = Writer(
+            self._file,
+            chunk_size=sys.maxsize,
+            compression=CompressionType.NONE,  # rosbag2 default (item 5)
+            # No attachments: the Python writer would add an empty attachment-index
+            # group, and item 6 wants summary offsets only for non-empty groups.
+            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
+        )
+        self._mcap.start(profile="ros2", library=library)  # item 2
+        self._file.flush()
+        self._schema_ids: dict[str, int] = {}
+        self._topics: dict[str, _Topic] = {}
+        self._chunk_bytes = 0
+        self._chunk_start_ns = 0
+        self._first_log_time_ns = 0
+        self._last_log_time_ns = 0
+        self._message_count = 0
+        self._closed = False
+
+    @property
+    def message_counts(self) -> dict[str, int]:
+        """Messages written so far per topic (every added topic, zeros included)."""
+        return {name: topic.message_count for name, topic in self._topics.items()}
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def add_topic(
+        self,
+        topic: str,
+        type_name: str,
+        *,
+        offered_qos: Sequence[Mapping[str, Any]] = (),
+        type_hash: str | None = None,
+        definition: str | None = None,
+    ) -> None:
+        """Register a topic: its Schema (once per type) and a ``cdr`` Channel.
+
+        ``offered_qos`` is the list of the publishers' profiles as rosbag2 v9 maps
+        (see :func:`qos_profile_to_dict`); ``type_hash`` defaults to the one in the
+        type's share json (:func:`type_hash_from_share`) and ``definition`` to :func:`message_definition`. Raises
+        ``ValueError`` for a duplicate or relative topic or a malformed type name or
+        hash, ``LookupError`` when the definition or hash cannot be found.
+        """
+        self._check_open()
+        if not topic.startswith("/") or topic in self._topics:  # item 14
+            raise ValueError(f"topic {topic!r} is relative or already in the bag")
+        if not _TYPE_NAME.match(type_name):  # item 9
+            raise ValueError(f"type {type_name!r} is not of the form pkg/msg/Type")
+        digest = type_hash_from_share(type_name) if type_hash is None else type_hash
+        if digest and not _TYPE_HASH.match(digest):  # item 16
+            raise ValueError(f"type hash {digest!r} is not RIHS01_<64 hex>")
+        schema_id = self._schema_ids.get(type_name)
+        if schema_id is None:  # one Schema per type (item 13)
+            text = message_definition(type_name) if definition is None else definition
+            if not text:
+                raise ValueError(f"empty definition for {type_name!r} (item 10)")
+            schema_id = self._mcap.register_schema(type_name, "ros2msg", text.encode("utf-8"))
+            self._schema_ids[type_name] = schema_id
+        qos = [dict(profile) for profile in offered_qos]
+        channel_id = self._mcap.register_channel(
+            topic,
+            "cdr",
+            schema_id,
+            {"offered_qos_profiles": _dump_yaml(qos), "topic_type_hash": digest},  # items 15-17
+        )
+        self._topics[topic] = _Topic(topic, type_name, channel_id, qos, digest)
+
+    def write(self, topic: str, data: bytes, *, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Append one serialized message (CDR with its encapsulation header).
+
+        ``log_time_ns`` is the receive time (> 0, non-decreasing: items 20-21);
+        ``publish_time_ns`` the send time, defaulting to ``log_time_ns`` (item 22).
+        Raises ``ValueError`` on an unknown topic, non-CDR data or a time going back.
+        """
+        self._check_open()
+        entry = self._topics.get(topic)
+        if entry is None:
+            raise ValueError(f"topic {topic!r} was not added")
+        if bytes(data[:4]) not in _CDR_HEADERS:
+            raise ValueError(f"{topic}: data does not start with a CDR encapsulation header")
+        if log_time_ns <= 0 or log_time_ns < self._last_log_time_ns:
+            raise ValueError(f"{topic}: log time {log_time_ns} is not > 0 and >= {self._last_log_time_ns}")
+        publish = log_time_ns if publish_time_ns is None else publish_time_ns
+        if self._chunk_bytes == 0:
+            self._chunk_start_ns = log_time_ns
+        self._mcap.add_message(entry.channel_id, log_time_ns, bytes(data), publish, sequence=0)
+        entry.message_count += 1
+        if self._message_count == 0:
+            self._first_log_time_ns = log_time_ns
+        self._message_count += 1
+        self._last_log_time_ns = log_time_ns
+        self._chunk_bytes += _MESSAGE_RECORD_OVERHEAD + len(data)
+        if self._chunk_bytes >= self._chunk_size or log_time_ns - self._chunk_start_ns >= self._flush_period_ns:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk, if it has messages, and hand everything to the OS."""
+        self._check_open()
+        self._mcap.flush()
+        self._chunk_bytes = 0
+
+    def close(self) -> None:
+        """Write the last chunk, the ``rosbag2`` metadata record, the summary and
+        footer, then close the file (items 1, 6, 24-25). Idempotent."""
+        if self._closed:
+            return
+        self.flush()
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(self._rosbag2_metadata())})
+        self._mcap.finish()
+        self._file.close()
+        self._closed = True
+
+    def _rosbag2_metadata(self) -> dict[str, Any]:
+        """rosbag2 v9 bag metadata, consistent with the Statistics record (item 25)."""
+        start = self._first_log_time_ns
+        duration = self._last_log_time_ns - start
+        name = self.path.name
+        return {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": self._message_count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": topic.name,
+                        "type": topic.type_name,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": topic.offered_qos,
+                        "type_description_hash": topic.type_hash,
+                    },
+                    "message_count": topic.message_count,
+                }
+                for topic in self._topics.values()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [name],
+            "files": [
+                {
+                    "path": name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": self._message_count,
+                }
+            ],
+            "custom_data": {},
+            "ros_distro": "jazzy",
+        }
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ValueError(f"{self.path} is closed")
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+
+def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message]:
+    """Schema, Channel and Message records of an MCAP stream, in file order, up to
+    the first record that is cut short or fails its chunk CRC (a killed writer)."""
+    records = StreamReader(source, emit_chunks=True).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except (McapError, ValueError, struct.error):  # record cut short: end of the complete prefix
+            return
+        if isinstance(record, Chunk):
+            try:
+                inner = breakup_chunk(record, validate_crc=True)
+            except (McapError, ValueError, struct.error):  # partial chunk: CRC mismatch or short record
+                return
+            yield from (r for r in inner if isinstance(r, (Schema, Channel, Message)))
+        elif isinstance(record, (Schema, Channel, Message)):
+            yield record
+
+
+def recover(path_in: str | Path, path_out: str | Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE) -> dict[str, int]:
+    """Rewrite a truncated MCAP bag (recorder killed: no summary or footer, maybe a
+    partial chunk) as a complete file with every message of its complete chunks.
+
+    Schemas, channel metadata, timestamps and message bytes are copied as they are;
+    the summary and ``rosbag2`` metadata are rebuilt from what survived. Returns the
+    recovered message count per topic. Raises ``ValueError`` if ``path_in`` is not
+    an MCAP file (a file shorter than the magic counts as an empty bag).
+    """
+    schemas: dict[int, Schema] = {}
+    topics: dict[int, str] = {}
+    with open(path_in, "rb") as source:
+        head = source.read(len(MCAP_MAGIC))
+        if not MCAP_MAGIC.startswith(head):
+            raise ValueError(f"{path_in} is not an MCAP file")
+        source.seek(0)
+        with BagWriter(path_out, chunk_size=chunk_size) as bag:
+            if len(head) < len(MCAP_MAGIC):
+                return bag.message_counts
+            for record in _complete_records(source):
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    schema = schemas[record.schema_id]
+                    bag.add_topic(
+                        record.topic,
+                        schema.name,
+                        offered_qos=yaml.safe_load(record.metadata.get("offered_qos_profiles", "")) or [],
+                        type_hash=record.metadata.get("topic_type_hash", ""),
+                        definition=schema.data.decode("utf-8"),
+                    )
+                    topics[record.id] = record.topic
+                else:
+                    bag.write(
+                        topics[record.channel_id],
+                        record.data,
+                        log_time_ns=record.log_time,
+                        publish_time_ns=record.publish_time,
+                    )
+            return bag.message_counts
+
+
+def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
+    """Messages of a complete bag as ``{topic: [(log_time_ns, message), ...]}`` in
+    log-time order, deserialized with rclpy into the generated message classes.
+    Every channel (of ``topics``, if given) has an entry, possibly empty."""
+    from rclpy.serialization import deserialize_message
+
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        summary = reader.get_summary()
+        if summary is None:
+            raise ValueError(f"{path} has no summary; run recover() on it first")
+        wanted = set(topics) if topics is not None else None
+        result: dict[str, list[tuple[int, Any]]] = {
+            channel.topic: [] for channel in summary.channels.values() if wanted is None or channel.topic in wanted
+        }
+        classes = {schema.id: message_class(schema.name) for schema in summary.schemas.values()}
+        for schema, channel, message in reader.iter_messages(topics=list(result)):
+            result[channel.topic].append((message.log_time, deserialize_message(message.data, classes[schema.id])))
+    return result

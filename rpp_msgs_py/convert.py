@@ -1,0 +1,114 @@
+"""Conversions between numpy arrays and the standard ROS messages of the graph.
+
+Incoming messages are checked here (names, sizes, finiteness): a malformed command
+raises :class:`MessageError` with the reason, so it never reaches the dynamics.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from sensor_msgs.msg import JointState
+
+Array = np.ndarray
+
+
+class MessageError(ValueError):
+    """A message that cannot be used, with the reason."""
+
+
+def time_msg(t: float) -> Time:
+    """Sim time (s) as a builtin_interfaces/Time, rounded to the nanosecond."""
+    ns = int(round(t * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def time_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def joint_state(names: Sequence[str], t: float, position: Array | None = None, velocity: Array | None = None,
+                effort: Array | None = None, frame_id: str = "") -> JointState:
+    """A JointState stamped with sim time ``t``; absent fields stay empty, as the message allows."""
+    msg = JointState()
+    msg.header.stamp = time_msg(t)
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    if position is not None:
+        msg.position = [float(x) for x in position]
+    if velocity is not None:
+        msg.velocity = [float(x) for x in velocity]
+    if effort is not None:
+        msg.effort = [float(x) for x in effort]
+    return msg
+
+
+def _field(msg: JointState, field: str, names: Sequence[str], required: bool) -> Array | None:
+    values = np.asarray(getattr(msg, field), dtype=float)
+    if values.size == 0 and not required:
+        return None
+    if values.size != len(names):
+        raise MessageError(f"{field} has {values.size} values for {len(names)} joints {list(names)}")
+    if not np.all(np.isfinite(values)):
+        raise MessageError(f"{field} is not finite: {values.tolist()}")
+    return values
+
+
+def joint_arrays(msg: JointState, names: Sequence[str], fields: Sequence[str] = ("position", "velocity"),
+                 optional: Sequence[str] = ()) -> dict[str, Array | None]:
+    """Check a JointState against the expected joint ``names`` (same names, same order)
+    and return the requested fields as arrays. Raises MessageError with the reason."""
+    if list(msg.name) != list(names):
+        raise MessageError(f"joint names {list(msg.name)} do not match the expected {list(names)}")
+    out = {f: _field(msg, f, names, True) for f in fields}
+    out.update({f: _field(msg, f, names, False) for f in optional})
+    return out
+
+
+def wrench(t: float, force: Array, frame_id: str) -> WrenchStamped:
+    msg = WrenchStamped()
+    msg.header.stamp = time_msg(t)
+    msg.header.frame_id = frame_id
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
+    return msg
+
+
+def wrench_force(msg: WrenchStamped) -> Array:
+    f = msg.wrench.force
+    return np.array([f.x, f.y, f.z])
+
+
+def pose(t: float, homogeneous: Array, frame_id: str) -> PoseStamped:
+    """A PoseStamped from a 4x4 homogeneous transform (quaternion from its rotation)."""
+    msg = PoseStamped()
+    msg.header.stamp = time_msg(t)
+    msg.header.frame_id = frame_id
+    p = msg.pose.position
+    p.x, p.y, p.z = (float(v) for v in homogeneous[:3, 3])
+    x, y, z, w = rotation_to_quaternion(homogeneous[:3, :3])
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = x, y, z, w
+    return msg
+
+
+def rotation_to_quaternion(r: Array) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix, w >= 0 (Shepperd's method)."""
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    if trace > 0:
+        s = 2.0 * np.sqrt(trace + 1.0)
+        q = ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, s / 4.0)
+    else:
+        i = int(np.argmax(np.diag(r)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k])
+        v = [0.0, 0.0, 0.0]
+        v[i] = s / 4.0
+        v[j] = (r[j, i] + r[i, j]) / s
+        v[k] = (r[k, i] + r[i, k]) / s
+        q = (v[0], v[1], v[2], (r[k, j] - r[j, k]) / s)
+    if q[3] < 0:
+        q = tuple(-c for c in q)
+    return tuple(float(c) for c in q)  # type: ignore[return-value]

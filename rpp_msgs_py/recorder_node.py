@@ -1,0 +1,288 @@
+"""``rpp_recorder``: records ROS topics into a rosbag2-compatible MCAP file.
+
+A thin adapter around :class:`rpp_msgs_py.bag.BagWriter`: it discovers topics,
+subscribes raw (the CDR bytes are stored as received) with a QoS compatible with
+what the publishers offer, and writes each message with its receive time as
+``log_time`` and the DDS source timestamp as ``publish_time`` (mcap.md items 19-22).
+
+Run: ``python -m rpp_msgs_py.recorder_node --ros-args -p output:=run.mcap``. SIGINT
+or SIGTERM close the file completely; after a SIGKILL, :func:`rpp_msgs_py.bag.recover`
+repairs it, losing at most ``flush_period`` (item 28).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from functools import partial
+from pathlib import Path
+from typing import Any, Sequence
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from rpp_msgs_py.bag import (
+    DEFAULT_CHUNK_SIZE,
+    BagWriter,
+    message_class,
+    message_definition,
+    qos_profile_to_dict,
+    type_hash_from_share,
+)
+from rpp_msgs_py.dds import restrict_to_localhost
+
+NODE_NAME = "rpp_recorder"
+#: Subscription queue depth: > 1 s of a 1 kHz topic, so a slow callback drops nothing.
+SUBSCRIPTION_DEPTH = 1000
+PERIOD_RANGE_S = (0.01, 60.0)
+CHUNK_SIZE_RANGE = (1024, 1 << 30)
+
+
+def default_output() -> str:
+    """``rpp_<local date>_<time>.mcap`` in the current directory."""
+    return str(Path.cwd() / datetime.now().strftime("rpp_%Y%m%d_%H%M%S.mcap"))
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The recorder's parameters, validated once.
+
+    output: path of the .mcap file. topics: absolute topic names; empty = every
+    topic of the graph. discovery_period [s]: how often the graph is searched for
+    new topics. chunk_size [bytes]: chunk size target. flush_period [s]: longest
+    time a received message stays in memory before reaching the OS.
+    """
+
+    output: str
+    topics: tuple[str, ...] = ()
+    discovery_period: float = 0.5
+    chunk_size: int = DEFAULT_CHUNK_SIZE
+    flush_period: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.output:
+            raise ValueError("output: must be a file path")
+        bad = [name for name in self.topics if not name.startswith("/")]
+        if bad:
+            raise ValueError(f"topics: names must be absolute, got {bad}")
+        for name in ("discovery_period", "flush_period"):
+            value = getattr(self, name)
+            if not PERIOD_RANGE_S[0] <= value <= PERIOD_RANGE_S[1]:
+                raise ValueError(f"{name}: {value} s is outside {PERIOD_RANGE_S}")
+        if not CHUNK_SIZE_RANGE[0] <= self.chunk_size <= CHUNK_SIZE_RANGE[1]:
+            raise ValueError(f"chunk_size: {self.chunk_size} is outside {CHUNK_SIZE_RANGE}")
+
+
+def subscription_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
+    """A QoS that matches every publisher: reliable only if all offer reliable,
+    transient-local only if all offer it (as rosbag2 adapts), keep-last deep."""
+    offered = [info.qos_profile for info in publishers]
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    transient = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=SUBSCRIPTION_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE,
+    )
+
+
+def _read_only(description: str, kind: int, **ranges: Any) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, type=kind, read_only=True, **ranges)
+
+
+class RecorderNode(Node):
+    """Records topics to an MCAP bag until :meth:`close` (or ``destroy_node``).
+
+    Thread-safe: :meth:`message_counts` and :meth:`close` may be called from
+    another thread than the one spinning the node.
+    """
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self.config = self._declare_parameters()
+        self._lock = threading.Lock()
+        self._bag = BagWriter(
+            self.config.output,
+            chunk_size=self.config.chunk_size,
+            flush_period_ns=int(self.config.flush_period * 1e9),
+        )
+        self._subscriptions_by_topic: dict[str, Subscription] = {}
+        self._unrecordable: set[str] = set()
+        self._last_log_time_ns = 0
+        self._discover()
+        self._discovery_timer = self.create_timer(self.config.discovery_period, self._discover)
+        self._flush_timer = self.create_timer(self.config.flush_period, self._flush)
+        self.get_logger().info(f"recording to {self.config.output}")
+
+    def _declare_parameters(self) -> RecorderConfig:
+        seconds = FloatingPointRange(from_value=PERIOD_RANGE_S[0], to_value=PERIOD_RANGE_S[1], step=0.0)
+        defaults = RecorderConfig(output=default_output())
+        output = self.declare_parameter(
+            "output", defaults.output, _read_only("path of the .mcap file", ParameterType.PARAMETER_STRING)
+        ).value
+        # Declared by type: an empty list literal would be inferred as a byte array.
+        topics = self.declare_parameter(
+            "topics",
+            Parameter.Type.STRING_ARRAY,
+            _read_only("topics to record; unset or empty = every topic", ParameterType.PARAMETER_STRING_ARRAY),
+        ).value
+        discovery_period = self.declare_parameter(
+            "discovery_period",
+            defaults.discovery_period,
+            _read_only("graph search period [s]", ParameterType.PARAMETER_DOUBLE, floating_point_range=[seconds]),
+        ).value
+        chunk_size = self.declare_parameter(
+            "chunk_size",
+            defaults.chunk_size,
+            _read_only(
+                "MCAP chunk size [bytes]",
+                ParameterType.PARAMETER_INTEGER,
+                integer_range=[IntegerRange(from_value=CHUNK_SIZE_RANGE[0], to_value=CHUNK_SIZE_RANGE[1], step=1)],
+            ),
+        ).value
+        flush_period = self.declare_parameter(
+            "flush_period",
+            defaults.flush_period,
+            _read_only(
+                "longest time [s] data waits before reaching the OS",
+                ParameterType.PARAMETER_DOUBLE,
+                floating_point_range=[seconds],
+            ),
+        ).value
+        return RecorderConfig(
+            output=output,
+            topics=tuple(topics or ()),
+            discovery_period=discovery_period,
+            chunk_size=chunk_size,
+            flush_period=flush_period,
+        )
+
+    def message_counts(self) -> dict[str, int]:
+        """Messages recorded so far per subscribed topic (zeros included)."""
+        with self._lock:
+            return self._bag.message_counts
+
+    def close(self) -> None:
+        """Stop recording, complete the file and log the counts. Idempotent."""
+        with self._lock:
+            if self._bag.closed:
+                return
+            self._discovery_timer.cancel()
+            self._flush_timer.cancel()
+            self._bag.close()
+            counts = self._bag.message_counts
+        listing = ", ".join(f"{topic}: {count}" for topic, count in counts.items())
+        self.get_logger().info(f"wrote {sum(counts.values())} messages to {self.config.output} ({listing})")
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+    def _discover(self) -> None:
+        """Subscribe to every wanted topic that has a publisher and is new."""
+        wanted = set(self.config.topics)
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._subscriptions_by_topic or topic in self._unrecordable:
+                continue
+            if wanted and topic not in wanted:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if publishers:  # their QoS decides ours; wait for one to appear
+                self._subscribe(topic, types, publishers)
+
+    def _subscribe(self, topic: str, types: Sequence[str], publishers: Sequence[TopicEndpointInfo]) -> None:
+        type_name = types[0]
+        if len(types) > 1:
+            self.get_logger().warning(f"{topic} has several types {list(types)}; recording {type_name}")
+        try:
+            msg_type = message_class(type_name)
+            definition = message_definition(type_name)
+        except LookupError as error:
+            self.get_logger().warning(f"not recording {topic}: {error}")
+            self._unrecordable.add(topic)
+            return
+        reported = str(publishers[0].topic_type_hash)
+        digest = reported if reported.startswith("RIHS01_") else type_hash_from_share(type_name)
+        with self._lock:
+            if self._bag.closed:
+                return
+            self._bag.add_topic(
+                topic,
+                type_name,
+                offered_qos=[qos_profile_to_dict(info.qos_profile) for info in publishers],
+                type_hash=digest,
+                definition=definition,
+            )
+        self._subscriptions_by_topic[topic] = self.create_subscription(
+            msg_type, topic, partial(self._on_message, topic), subscription_qos(publishers), raw=True
+        )
+        self.get_logger().info(f"recording {topic} [{type_name}]")
+
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        """log_time = DDS receive time (Unix epoch ns), held non-decreasing across
+        topics (item 21); publish_time = the sender's source timestamp (item 22)."""
+        received = info.get("received_timestamp") or time.time_ns()
+        with self._lock:
+            if self._bag.closed:
+                return
+            log_time = max(received, self._last_log_time_ns)
+            self._last_log_time_ns = log_time
+            published = info.get("source_timestamp") or log_time
+            self._bag.write(topic, data, log_time_ns=log_time, publish_time_ns=published)
+
+    def _flush(self) -> None:
+        """Hand the open chunk to the OS even when no new message closes it."""
+        with self._lock:
+            if not self._bag.closed:
+                self._bag.flush()
+
+
+def _drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: int = 3) -> None:
+    """Take what DDS already delivered before closing: spin until ``idle_spins``
+    consecutive spins record nothing."""
+    idle = 0
+    while idle < idle_spins:
+        before = sum(recorder.message_counts().values())
+        executor.spin_once(timeout_sec=0.01)
+        idle = idle + 1 if sum(recorder.message_counts().values()) == before else 0
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``rpp_recorder``: record until SIGINT or SIGTERM, then drain
+    the subscriptions and close the file."""
+    restrict_to_localhost()
+    # Our own handlers: both signals only ask the loop to stop, so the file is
+    # completed here rather than by an exception at an arbitrary point.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    recorder = RecorderNode()
+    executor = SingleThreadedExecutor()
+    executor.add_node(recorder)
+    try:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
+        _drain(executor, recorder)
+    except ExternalShutdownException:
+        pass
+    finally:
+        recorder.close()
+        executor.shutdown()
+        recorder.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

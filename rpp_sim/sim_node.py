@@ -1,0 +1,314 @@
+"""``rpp_sim``: the simulator node, standing in for the arm's hardware.
+
+Integrates :class:`~rpp_sim.simulator.Simulation` and publishes ``/joint_states``
+(effort = torque actually applied), ``/rpp/contact_wrench`` (h_e in frame 0),
+``/rpp/ee_pose``, ``/clock`` and the latched ``/robot_description``; takes
+``/rpp/effort_command`` (JointState, effort field, stamped with the state it answers).
+
+Stepping modes (parameter ``mode``, read-only):
+- ``lockstep`` (default): state k is published, the simulator waits for the command
+  stamped t_k, steps, publishes state k+1. Deterministic whatever the load. If no
+  answer comes within ``command_timeout`` wall seconds the run stops with an error
+  naming the topic and the state it waited for. A malformed command is dropped with
+  the reason and that step runs the safe behaviour, so the simulation keeps stepping.
+- ``realtime``: steps on a wall timer with the last valid command; when that command
+  is older than ``command_timeout`` the safe behaviour applies (with a warning), never a stale torque.
+
+Safe behaviour (``timeout_behavior``): ``brake`` applies tau = -brake_damping * qdot
+(a joint brake: the arm comes to rest, sagging slowly under gravity); ``zero`` applies no torque.
+
+Services: ``~/pause``, ``~/resume``, ``~/reset`` (std_srvs/Trigger).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from typing import Any, Mapping
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+
+from rpp_msgs_py import convert, topics
+from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
+
+from .description import RppParameters
+from .model import RppModel
+from .simulator import Disturbance, SimConfig, Simulation, Wall
+
+MODES = ("lockstep", "realtime")
+TIMEOUT_BEHAVIORS = ("brake", "zero")
+
+
+def parameter_specs() -> list[ParamSpec]:
+    """The simulator's parameters (ros__parameters of node ``rpp_sim``)."""
+    d = SimConfig()
+    return [
+        ParamSpec("mode", "str", "lockstep", "lockstep or realtime stepping", read_only=True, choices=MODES),
+        float_spec("dt", d.dt, "integration step, s", read_only=True, minimum=1e-5, maximum=0.1),
+        ParamSpec("robot_parameters_file", "str", "", "robot YAML (empty: config/robot.yaml)", read_only=True),
+        float_spec("duration", 0.0, "sim time after which the run ends, s (0: run until stopped)", minimum=0.0,
+                   maximum=1e6),
+        ParamSpec("exit_on_done", "bool", False, "shut the node down when the duration is reached",
+                  read_only=True),
+        ParamSpec("min_subscribers", "int", 1, "lockstep: /joint_states readers to wait for before t = 0",
+                  read_only=True, minimum=0, maximum=100),
+        floats_spec("q0", d.q0, "initial joint positions (used at start and reset)", length=3),
+        floats_spec("qdot0", d.qdot0, "initial joint velocities", length=3),
+        floats_spec("torque_limit", d.torque_limit, "per-joint saturation |tau| <= limit (0: none)", length=3,
+                    minimum=0.0),
+        ParamSpec("wall.enabled", "bool", d.wall.enabled, "contact wall x0 = wall.x_wall on or off"),
+        float_spec("wall.x_wall", d.wall.x_wall, "wall position along x of frame 0, m", minimum=-10, maximum=10),
+        float_spec("wall.stiffness", d.wall.stiffness, "wall stiffness K, N/m", minimum=0.0, maximum=1e7),
+        float_spec("wall.damping", d.wall.damping, "wall damping, N s/m", minimum=0.0, maximum=1e5),
+        ParamSpec("disturbance.kind", "str", d.disturbance.kind, "input torque disturbance",
+                  choices=Disturbance.KINDS),
+        floats_spec("disturbance.amplitude", d.disturbance.amplitude, "per-joint amplitude (or std dev)",
+                    length=3, minimum=0.0),
+        float_spec("disturbance.omega", d.disturbance.omega, "sinusoid frequency, rad/s", minimum=0.0, maximum=1e5),
+        ParamSpec("disturbance.seed", "int", d.disturbance.seed, "noise seed", read_only=True, minimum=0,
+                  maximum=2**31 - 1),
+        float_spec("command_timeout", 5.0, "wall seconds without a (fresh) command before the safe behaviour "
+                   "(realtime) or an error (lockstep)", minimum=1e-3, maximum=3600.0),
+        ParamSpec("timeout_behavior", "str", "brake", "what a missing command leads to", choices=TIMEOUT_BEHAVIORS),
+        float_spec("brake_damping", 5.0, "brake: tau = -brake_damping * qdot", minimum=0.0, maximum=1e4),
+    ]
+
+
+def sim_config(values: Mapping[str, Any]) -> SimConfig:
+    """The SimConfig the parameter values describe (validated by SimConfig.validate)."""
+    return SimConfig(
+        dt=values["dt"], q0=tuple(values["q0"]), qdot0=tuple(values["qdot0"]),
+        torque_limit=tuple(values["torque_limit"]),
+        wall=Wall(values["wall.enabled"], values["wall.x_wall"], values["wall.stiffness"], values["wall.damping"]),
+        disturbance=Disturbance(values["disturbance.kind"], tuple(values["disturbance.amplitude"]),
+                                values["disturbance.omega"], values["disturbance.seed"]),
+    )
+
+
+class SimNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("rpp_sim", **kwargs)
+        self.model: RppModel | None = None     # built from robot_parameters_file by the first _build
+        self.sim: Simulation | None = None
+        self.params = ParameterTable(self, parameter_specs(), self._build, self._apply)
+        self.sim = Simulation(self.model, self.params.config)
+        v = self.params.values
+        self.mode, self.duration_steps = v["mode"], self._duration_steps()
+
+        self.state_pub = self.create_publisher(JointState, topics.JOINT_STATES, topics.STREAM_QOS)
+        self.wrench_pub = self.create_publisher(WrenchStamped, topics.CONTACT_WRENCH, topics.STREAM_QOS)
+        self.pose_pub = self.create_publisher(PoseStamped, topics.EE_POSE, topics.STREAM_QOS)
+        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, topics.STREAM_QOS)
+        self.status_pub = self.create_publisher(String, topics.SIM_STATUS, topics.LATCHED_QOS)
+        self.create_publisher(String, topics.ROBOT_DESCRIPTION, topics.LATCHED_QOS).publish(
+            String(data=self.model.urdf))
+        self.command_sub = self.create_subscription(JointState, topics.EFFORT_COMMAND, self._on_command,
+                                                    topics.STREAM_QOS)
+        self.create_service(Trigger, "~/pause", self._srv_pause)
+        self.create_service(Trigger, "~/resume", self._srv_resume)
+        self.create_service(Trigger, "~/reset", self._srv_reset)
+
+        self.status = "waiting"          # waiting -> running <-> paused -> done | failed
+        self.reason = ""
+        self.dropped_commands = 0
+        self.last_drop_reason = ""
+        self._awaiting_ns: int | None = None      # lockstep: stamp of the state awaiting its command
+        self._published_wall = 0.0
+        self._held_command: np.ndarray | None = None   # lockstep: the answer that arrived while paused
+        self._last_command: np.ndarray | None = None   # realtime: last valid command and its arrival
+        self._last_command_wall = 0.0
+        self._timed_out = False
+        self._started_wall = 0.0
+        self.create_timer(0.01, self._supervise)
+        if self.mode == "realtime":
+            self.create_timer(v["dt"], self._realtime_tick)
+        self._publish_status()
+
+    # --- parameters ----------------------------------------------------------
+    def _build(self, values: Mapping[str, Any]) -> SimConfig:
+        if self.model is None:
+            self.model = RppModel(RppParameters.from_yaml(values["robot_parameters_file"] or None))
+        return sim_config(values).validate(self.model)
+
+    def _apply(self, config: SimConfig, changed: set[str]) -> None:
+        if self.sim is None:
+            return
+        q, qdot, steps = self.sim.q, self.sim.qdot, self.sim.step_count
+        self.sim.config = config      # q0/qdot0 take effect at the next reset
+        self.sim.q, self.sim.qdot, self.sim.step_count = q, qdot, steps
+        self.duration_steps = self._duration_steps()
+
+    def _duration_steps(self) -> int:
+        v = self.params.values
+        return int(round(v["duration"] / v["dt"])) if v["duration"] > 0 else 0
+
+    # --- publishing ----------------------------------------------------------
+    def _publish_state(self, tau_applied: np.ndarray) -> None:
+        sim, t = self.sim, self.sim.t
+        h_e = sim.contact_wrench()
+        self.clock_pub.publish(Clock(clock=convert.time_msg(t)))
+        self.wrench_pub.publish(convert.wrench(t, h_e, topics.FRAME0))
+        self.pose_pub.publish(convert.pose(t, self.model.fk(sim.q, "0"), topics.FRAME0))
+        # Joint states last: a controller that needs h_e finds the wrench of this step already there.
+        self.state_pub.publish(convert.joint_state(self.model.joint_names, t, sim.q, sim.qdot, tau_applied))
+        self._published_wall = time.monotonic()
+
+    def _publish_status(self) -> None:
+        self.status_pub.publish(String(data=json.dumps({
+            "status": self.status, "steps": self.sim.step_count, "t": self.sim.t,
+            "dropped_commands": self.dropped_commands, "reason": self.reason})))
+
+    def _safe_torque(self) -> np.ndarray:
+        if self.params.values["timeout_behavior"] == "brake":
+            return -self.params.values["brake_damping"] * self.sim.qdot
+        return np.zeros(self.model.nq)
+
+    def _finish(self, status: str, reason: str = "") -> None:
+        self.status, self.reason = status, reason
+        self._awaiting_ns = None
+        (self.get_logger().error if status == "failed" else self.get_logger().info)(
+            f"run {status} after {self.sim.step_count} steps (t = {self.sim.t:.3f} s)"
+            + (f": {reason}" if reason else ""))
+        self._publish_status()
+
+    @property
+    def finished(self) -> bool:
+        return self.status in ("done", "failed")
+
+    # --- stepping ------------------------------------------------------------
+    def _advance(self, tau_command: np.ndarray) -> None:
+        """One step under tau_command, then publish the new state (or finish)."""
+        tau = self.sim.step(tau_command)
+        if self.duration_steps and self.sim.step_count >= self.duration_steps:
+            self._finish("done")
+            return
+        self._publish_state(tau)
+        if self.mode == "lockstep":
+            self._awaiting_ns = convert.time_ns(convert.time_msg(self.sim.t))
+
+    def _start(self) -> None:
+        self.status = "running"
+        self._started_wall = time.monotonic()
+        self._last_command_wall = time.monotonic()
+        self._publish_status()
+        self._publish_state(np.zeros(self.model.nq))
+        if self.mode == "lockstep":
+            self._awaiting_ns = convert.time_ns(convert.time_msg(self.sim.t))
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            tau = convert.joint_arrays(msg, self.model.joint_names, fields=("effort",))["effort"]
+        except convert.MessageError as exc:
+            tau = None
+            self.dropped_commands += 1
+            self.last_drop_reason = str(exc)
+            self.get_logger().warning(f"dropped effort command stamped {convert.time_ns(msg.header.stamp)} ns: {exc}",
+                                      throttle_duration_sec=1.0)
+        if self.mode == "realtime":
+            if tau is not None:
+                self._last_command, self._last_command_wall = tau, time.monotonic()
+            return
+        if convert.time_ns(msg.header.stamp) != self._awaiting_ns:
+            return   # stale: it answers an earlier state (e.g. before a reset)
+        tau = self._safe_torque() if tau is None else tau
+        if self.status == "paused":
+            self._held_command = tau   # applied on resume
+        elif self.status == "running":
+            self._advance(tau)
+
+    def _realtime_tick(self) -> None:
+        if self.status != "running":
+            return
+        age = time.monotonic() - self._last_command_wall
+        if self._last_command is None or age > self.params.values["command_timeout"]:
+            if not self._timed_out:
+                self.get_logger().warning(
+                    f"no fresh command on {topics.EFFORT_COMMAND} for {age:.3f} s: applying the "
+                    f"'{self.params.values['timeout_behavior']}' safe behaviour")
+            self._timed_out = True
+            self._advance(self._safe_torque())
+        else:
+            self._timed_out = False
+            self._advance(self._last_command)
+
+    def _supervise(self) -> None:
+        if self.finished:
+            return
+        if self.status == "waiting":
+            ready = self.state_pub.get_subscription_count() >= self.params.values["min_subscribers"]
+            if self.mode == "lockstep":
+                ready = ready and self.command_sub.get_publisher_count() >= 1
+            if ready:
+                self._start()
+            return
+        if self.mode == "lockstep" and self.status == "running" and self._awaiting_ns is not None:
+            waited = time.monotonic() - self._published_wall
+            if waited > self.params.values["command_timeout"]:
+                self._finish("failed", f"no command on {topics.EFFORT_COMMAND} answering the state at "
+                             f"t = {self._awaiting_ns * 1e-9:.3f} s within {waited:.1f} s (is a controller running?)")
+
+    # --- services ------------------------------------------------------------
+    def _srv_pause(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.status != "running":
+            response.success, response.message = False, f"cannot pause: simulator is {self.status}"
+            return response
+        self.status = "paused"
+        self._publish_status()
+        response.success, response.message = True, f"paused at t = {self.sim.t:.3f} s"
+        return response
+
+    def _srv_resume(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.status != "paused":
+            response.success, response.message = False, f"cannot resume: simulator is {self.status}"
+            return response
+        self.status = "running"
+        self._last_command_wall = time.monotonic()
+        self._publish_status()
+        held, self._held_command = self._held_command, None
+        if held is not None:
+            self._advance(held)
+        response.success, response.message = True, f"resumed at t = {self.sim.t:.3f} s"
+        return response
+
+    def _srv_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.finished:
+            response.success, response.message = False, f"cannot reset: run is {self.status}"
+            return response
+        self.sim.reset()
+        self._last_command = self._held_command = None
+        if self.status in ("running", "paused"):
+            self.status = "running"
+            self._start()
+        response.success, response.message = True, "reset to q0 at t = 0"
+        return response
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=argv)
+    node = SimNode()
+    code = 0
+    try:
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+            if node.finished and node.params.values["exit_on_done"]:
+                code = 0 if node.status == "done" else 1
+                break
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

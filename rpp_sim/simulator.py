@@ -1,0 +1,154 @@
+"""The simulated arm: fixed-step integration of the full model of section 4.3,
+B qdd + C qd + F_v qd + F_s sign(qd) + g = tau - J^T h_e, with joint limits as
+stops, optional torque saturation, a seeded input disturbance and the contact
+environment of the interaction experiments (a spring-damper wall x0 = x_wall).
+
+Plain numpy + Pinocchio (through :class:`~rpp_sim.model.RppModel`): the ROS node
+in :mod:`rpp_sim.sim_node` only converts messages and calls :meth:`Simulation.step`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .model import RppModel
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class Wall:
+    """The plane x0 = ``x_wall`` in frame 0, pushing back with ``stiffness`` (N/m) and
+    ``damping`` (N s/m) while the end effector is beyond it (x > x_wall). It can push, never pull."""
+
+    enabled: bool = False
+    x_wall: float = 0.6
+    stiffness: float = 200.0
+    damping: float = 0.0
+
+    def force(self, x: Array, xdot: Array) -> Array:
+        """h_e (3,): the force the end effector exerts on the environment, in frame 0."""
+        penetration = x[0] - self.x_wall
+        if not self.enabled or penetration <= 0.0:
+            return np.zeros(3)
+        return np.array([max(self.stiffness * penetration + self.damping * xdot[0], 0.0), 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """An input torque added to the command: ``sinusoid`` amplitude sin(omega t) per joint,
+    or zero-mean Gaussian ``noise`` of standard deviation ``amplitude`` (seeded)."""
+
+    kind: str = "none"
+    amplitude: tuple[float, ...] = (0.0, 0.0, 0.0)
+    omega: float = 30.0
+    seed: int = 0
+
+    KINDS = ("none", "sinusoid", "noise")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that defines a simulation run, in SI units."""
+
+    dt: float = 1e-3
+    q0: tuple[float, ...] = (0.0, 0.0, 0.0)
+    qdot0: tuple[float, ...] = (0.0, 0.0, 0.0)
+    torque_limit: tuple[float, ...] = (0.0, 0.0, 0.0)   # per joint; 0 = no saturation
+    wall: Wall = field(default_factory=Wall)
+    disturbance: Disturbance = field(default_factory=Disturbance)
+
+    def validate(self, model: RppModel) -> "SimConfig":
+        """Return self, or raise ValueError naming the first bad field."""
+        n = model.nq
+        if not (np.isfinite(self.dt) and 0.0 < self.dt <= 0.1):
+            raise ValueError(f"dt must be in (0, 0.1] s, got {self.dt}")
+        for name in ("q0", "qdot0", "torque_limit"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (n,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} must be {n} finite numbers, got {getattr(self, name)!r}")
+        q0 = np.asarray(self.q0)
+        if np.any(q0 < model.q_min) or np.any(q0 > model.q_max):
+            raise ValueError(f"q0 = {list(self.q0)} is outside the joint limits "
+                             f"[{model.q_min.tolist()}, {model.q_max.tolist()}]")
+        if np.any(np.asarray(self.torque_limit) < 0):
+            raise ValueError("torque_limit must be >= 0 (0 disables saturation)")
+        w = self.wall
+        if not (np.isfinite(w.x_wall) and w.stiffness >= 0 and w.damping >= 0):
+            raise ValueError("wall needs a finite x_wall and stiffness, damping >= 0")
+        d = self.disturbance
+        if d.kind not in Disturbance.KINDS:
+            raise ValueError(f"disturbance.kind must be one of {Disturbance.KINDS}, got {d.kind!r}")
+        amp = np.asarray(d.amplitude, dtype=float)
+        if amp.shape != (n,) or not np.all(np.isfinite(amp)) or np.any(amp < 0):
+            raise ValueError(f"disturbance.amplitude must be {n} finite numbers >= 0")
+        if not (np.isfinite(d.omega) and d.omega >= 0):
+            raise ValueError("disturbance.omega must be finite and >= 0 (rad/s)")
+        return self
+
+
+class Simulation:
+    """The arm's state and its fixed-step integrator (semi-implicit Euler: velocity
+    first, then position with the new velocity - stable for the stiff PD gains and
+    walls of the report at 1 ms)."""
+
+    def __init__(self, model: RppModel, config: SimConfig | None = None) -> None:
+        self.model = model
+        self.config = (config or SimConfig()).validate(model)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to q0, qdot0, t = 0, and the disturbance's seed."""
+        self.q = np.array(self.config.q0, dtype=float)
+        self.qdot = np.array(self.config.qdot0, dtype=float)
+        self.step_count = 0
+        self._rng = np.random.default_rng(self.config.disturbance.seed)
+
+    @property
+    def t(self) -> float:
+        """Sim time (s), exact multiples of dt (no accumulated rounding)."""
+        return self.step_count * self.config.dt
+
+    def reconfigure(self, **changes: object) -> None:
+        """Replace config fields (validated first; on error nothing changes)."""
+        self.config = replace(self.config, **changes).validate(self.model)
+
+    def contact_wrench(self) -> Array:
+        """h_e in frame 0 at the current state."""
+        x = self.model.ee_position(self.q)
+        xdot = self.model.ee_velocity(self.q, self.qdot)
+        return self.config.wall.force(x, xdot)
+
+    def actuator_torque(self, tau_command: Array) -> Array:
+        """The torque the actuators apply: command + disturbance, saturated per joint."""
+        tau = np.asarray(tau_command, dtype=float).copy()
+        d = self.config.disturbance
+        if d.kind == "sinusoid":
+            tau += np.asarray(d.amplitude) * np.sin(d.omega * self.t)
+        elif d.kind == "noise":
+            tau += np.asarray(d.amplitude) * self._rng.standard_normal(self.model.nq)
+        limit = np.asarray(self.config.torque_limit)
+        return np.where(limit > 0, np.clip(tau, -limit, limit), tau)
+
+    def step(self, tau_command: Array) -> Array:
+        """Advance one dt under ``tau_command`` (held constant over the step); return the
+        torque actually applied. The command must be finite and of size nq."""
+        tau_command = np.asarray(tau_command, dtype=float)
+        if tau_command.shape != (self.model.nq,) or not np.all(np.isfinite(tau_command)):
+            raise ValueError(f"torque command must be {self.model.nq} finite numbers, got {tau_command!r}")
+        tau = self.actuator_torque(tau_command)
+        h_e = self.contact_wrench()
+        tau_ext = -self.model.analytical_jacobian(self.q).T @ h_e if h_e.any() else None
+        qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
+        dt = self.config.dt
+        self.qdot = self.qdot + dt * qddot
+        self.q = self.q + dt * self.qdot
+        # Joint limits as inelastic stops: clamp and cancel the velocity into the stop.
+        low, high = self.q < self.model.q_min, self.q > self.model.q_max
+        if low.any() or high.any():
+            self.q = np.clip(self.q, self.model.q_min, self.model.q_max)
+            self.qdot = np.where((low & (self.qdot < 0)) | (high & (self.qdot > 0)), 0.0, self.qdot)
+        self.step_count += 1
+        return tau

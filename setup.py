@@ -1,0 +1,34 @@
+"""ament_python package rpp_control: installs with colcon (ROS 2 Jazzy from apt) or pip (PyPI wheels)."""
+
+from glob import glob
+
+from setuptools import setup
+
+PACKAGE = "rpp_control"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=["rpp_control", "rpp_sim", "rpp_msgs_py"],
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.urdf")),
+        (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
+    ],
+    install_requires=["setuptools", "numpy", "scipy", "pyyaml", "pin", "mcap", "mcap-ros2-support"],
+    extras_require={"test": ["pytest", "rosbags"]},
+    zip_safe=True,
+    maintainer="rpp_control maintainers",
+    maintainer_email="maintainers@rpp-control.invalid",
+    description="Control stack for a 3-DoF RPP manipulator on ROS 2 Jazzy",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "rpp = rpp_control.cli:main",
+            "rpp_sim = rpp_sim.sim_node:main",
+            "rpp_controller = rpp_control.controller_node:main",
+            "rpp_recorder = rpp_msgs_py.recorder_node:main",
+        ],
+    },
+)
