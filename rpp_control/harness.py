@@ -52,7 +52,7 @@ from .scenario import Scenario
 #: Every topic of a run, recorded by default (parameter events show gain changes and switches).
 RUN_TOPICS = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
               topics.ROBOT_DESCRIPTION, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR, topics.SIM_STATUS,
-              topics.REFERENCE_COMMAND, "/parameter_events", "/rosout")
+              topics.REFERENCE_COMMAND, topics.PARAMETER_EVENTS, topics.ROSOUT)
 
 NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.controller_node",
                 "rpp_recorder": "rpp_msgs_py.recorder_node"}
@@ -141,7 +141,7 @@ def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def _params_file(scenario: Scenario, duration: float, path: Path, processes: bool, bag: Path) -> Path:
-    sim = {"duration": duration, "min_subscribers": 2, **scenario.node_parameters("rpp_sim")}
+    sim = {"duration": duration, "min_subscribers": 2, **scenario.node_parameters("rpp_sim"), "start_paused": True}
     sim["exit_on_done"] = processes
     doc = {
         "rpp_sim": {"ros__parameters": sim},
@@ -173,7 +173,12 @@ class LiveRun:
         self.executor.add_node(self.probe)
         self.params_file = _params_file(scenario, duration, bag.with_suffix(".params.yaml"), processes, bag)
         self._started = time.monotonic()
-        self._start_nodes()
+        try:
+            self._start_nodes()
+            self._start_when_recording()
+        except BaseException:
+            self.close()
+            raise
 
     # --- start / stop ------------------------------------------------------------
     def _start_nodes(self) -> None:
@@ -195,6 +200,23 @@ class LiveRun:
             node = cls(context=self.context, parameter_overrides=overrides)
             self.nodes[name] = node
             self.executor.add_node(node)
+
+    def _start_when_recording(self) -> None:
+        """The simulator starts paused; resume it once the recorder reads every stream of the run."""
+        streams = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
+                   topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR)
+
+        def recorder_ready() -> bool:
+            return self.status["status"] == "paused" and all(
+                any(info.node_name == "rpp_recorder" for info in self.probe.get_subscriptions_info_by_topic(topic))
+                for topic in streams)
+
+        self.spin_until(recorder_ready)
+        settle = time.monotonic() + 0.2   # graph information precedes endpoint matching by a little
+        self.spin_until(lambda: time.monotonic() > settle)
+        response = self.trigger("/rpp_sim/resume")
+        if not response.success:
+            raise RunError(f"could not start the simulator: {response.message}")
 
     def _on_clock(self, msg: Clock) -> None:
         self.sim_time = msg.clock.sec + 1e-9 * msg.clock.nanosec

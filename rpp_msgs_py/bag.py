@@ -20,7 +20,7 @@ import json
 import re
 import struct
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any, Iterator, Mapping, Sequence
@@ -28,7 +28,7 @@ from typing import IO, TYPE_CHECKING, Any, Iterator, Mapping, Sequence
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message, Schema
+from mcap.records import Channel, Chunk, DataEnd, Message, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -186,7 +186,7 @@ class _Topic:
     channel_id: int
     offered_qos: list[dict[str, Any]]
     type_hash: str
-    message_count: int = field(default=0)
+    message_count: int = 0
 
 
 class BagWriter:
@@ -219,20 +219,11 @@ class BagWriter:
         self.path = Path(path)
         self._chunk_size = chunk_size
         self._flush_period_ns = flush_period_ns
+        self._library = library
         self._file: IO[bytes] = open(self.path, "wb")
-        # The writer never closes chunks by itself (chunk_size=maxsize): this class
-        # decides, so that every closed chunk is also flushed to the OS.
-        self._mcap = Writer(
-            self._file,
-            chunk_size=sys.maxsize,
-            compression=CompressionType.NONE,  # rosbag2 default (item 5)
-            # No attachments: the Python writer would add an empty attachment-index
-            # group, and item 6 wants summary offsets only for non-empty groups.
-            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
-        )
-        self._mcap.start(profile="ros2", library=library)  # item 2
-        self._file.flush()
+        self._mcap = self._start_mcap(summary_offsets=True)
         self._schema_ids: dict[str, int] = {}
+        self._definitions: dict[str, str] = {}
         self._topics: dict[str, _Topic] = {}
         self._chunk_bytes = 0
         self._chunk_start_ns = 0
@@ -275,21 +266,14 @@ class BagWriter:
         digest = type_hash_from_share(type_name) if type_hash is None else type_hash
         if digest and not _TYPE_HASH.match(digest):  # item 16
             raise ValueError(f"type hash {digest!r} is not RIHS01_<64 hex>")
-        schema_id = self._schema_ids.get(type_name)
-        if schema_id is None:  # one Schema per type (item 13)
+        if type_name not in self._definitions:
             text = message_definition(type_name) if definition is None else definition
             if not text:
                 raise ValueError(f"empty definition for {type_name!r} (item 10)")
-            schema_id = self._mcap.register_schema(type_name, "ros2msg", text.encode("utf-8"))
-            self._schema_ids[type_name] = schema_id
-        qos = [dict(profile) for profile in offered_qos]
-        channel_id = self._mcap.register_channel(
-            topic,
-            "cdr",
-            schema_id,
-            {"offered_qos_profiles": _dump_yaml(qos), "topic_type_hash": digest},  # items 15-17
-        )
-        self._topics[topic] = _Topic(topic, type_name, channel_id, qos, digest)
+            self._definitions[type_name] = text
+        entry = _Topic(topic, type_name, 0, [dict(profile) for profile in offered_qos], digest)
+        entry.channel_id = self._register(entry)
+        self._topics[topic] = entry
 
     def write(self, topic: str, data: bytes, *, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Append one serialized message (CDR with its encapsulation header).
@@ -331,10 +315,46 @@ class BagWriter:
         if self._closed:
             return
         self.flush()
+        if self._message_count == 0:
+            # Only the header is on disk. Start over without summary offsets, since
+            # the Python writer would add one for the empty chunk-index group (item 6).
+            self._file.seek(0)
+            self._file.truncate()
+            self._mcap = self._start_mcap(summary_offsets=False)
+            self._schema_ids.clear()
+            for topic in self._topics.values():
+                topic.channel_id = self._register(topic)
         self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(self._rosbag2_metadata())})
         self._mcap.finish()
         self._file.close()
         self._closed = True
+
+    def _start_mcap(self, *, summary_offsets: bool) -> Writer:
+        """An mcap Writer on our file, started and flushed (items 1-2, 5)."""
+        writer = Writer(
+            self._file,
+            # Never closes chunks by itself: write() and flush() decide, so that
+            # every closed chunk is also handed to the OS.
+            chunk_size=sys.maxsize,
+            compression=CompressionType.NONE,  # rosbag2's default
+            # No attachments: the Python writer would add an empty attachment-index
+            # group, and item 6 wants summary offsets only for non-empty groups.
+            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
+            use_summary_offsets=summary_offsets,
+        )
+        writer.start(profile="ros2", library=self._library)
+        self._file.flush()
+        return writer
+
+    def _register(self, topic: _Topic) -> int:
+        """Register the topic's Schema (once per type: item 13) and Channel (items 14-17)."""
+        schema_id = self._schema_ids.get(topic.type_name)
+        if schema_id is None:
+            definition = self._definitions[topic.type_name].encode("utf-8")
+            schema_id = self._mcap.register_schema(topic.type_name, "ros2msg", definition)
+            self._schema_ids[topic.type_name] = schema_id
+        metadata = {"offered_qos_profiles": _dump_yaml(topic.offered_qos), "topic_type_hash": topic.type_hash}
+        return self._mcap.register_channel(topic.name, "cdr", schema_id, metadata)
 
     def _rosbag2_metadata(self) -> dict[str, Any]:
         """rosbag2 v9 bag metadata, consistent with the Statistics record (item 25)."""
@@ -389,8 +409,8 @@ class BagWriter:
 
 
 def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message]:
-    """Schema, Channel and Message records of an MCAP stream, in file order, up to
-    the first record that is cut short or fails its chunk CRC (a killed writer)."""
+    """Schema, Channel and Message records of an MCAP data section, in file order, up
+    to DataEnd or the first record cut short or failing its chunk CRC (a killed writer)."""
     records = StreamReader(source, emit_chunks=True).records
     while True:
         try:
@@ -398,6 +418,8 @@ def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message]
         except StopIteration:
             return
         except (McapError, ValueError, struct.error):  # record cut short: end of the complete prefix
+            return
+        if isinstance(record, DataEnd):  # the summary after it only repeats records
             return
         if isinstance(record, Chunk):
             try:

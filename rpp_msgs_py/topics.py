@@ -19,6 +19,8 @@ REFERENCE_COMMAND = "/rpp/reference_command"          # input: references from a
 CONTROLLER_REFERENCE = "/rpp/controller/reference"    # output: the reference the law tracks
 CONTROLLER_ERROR = "/rpp/controller/error"            # output: the law's tracking error
 SIM_STATUS = "/rpp/sim/status"
+PARAMETER_EVENTS = "/parameter_events"
+ROSOUT = "/rosout"
 
 #: Frame of every operational-space quantity (DH frame 0 of the report).
 FRAME0 = "frame0"

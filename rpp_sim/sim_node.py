@@ -59,6 +59,8 @@ def parameter_specs() -> list[ParamSpec]:
                    maximum=1e6),
         ParamSpec("exit_on_done", "bool", False, "shut the node down when the duration is reached",
                   read_only=True),
+        ParamSpec("start_paused", "bool", False, "when ready, wait for ~/resume before t = 0 (lets a recorder "
+                  "subscribe to every topic first)", read_only=True),
         ParamSpec("min_subscribers", "int", 1, "lockstep: /joint_states readers to wait for before t = 0",
                   read_only=True, minimum=0, maximum=100),
         floats_spec("q0", d.q0, "initial joint positions (used at start and reset)", length=3),
@@ -123,11 +125,12 @@ class SimNode(Node):
         self.last_drop_reason = ""
         self._awaiting_ns: int | None = None      # lockstep: stamp of the state awaiting its command
         self._published_wall = 0.0
+        self._started = False
         self._held_command: np.ndarray | None = None   # lockstep: the answer that arrived while paused
         self._last_command: np.ndarray | None = None   # realtime: last valid command and its arrival
         self._last_command_wall = 0.0
         self._timed_out = False
-        self._started_wall = 0.0
+        self._created_wall = time.monotonic()
         self.create_timer(0.01, self._supervise)
         if self.mode == "realtime":
             self.create_timer(v["dt"], self._realtime_tick)
@@ -196,8 +199,8 @@ class SimNode(Node):
             self._awaiting_ns = convert.time_ns(convert.time_msg(self.sim.t))
 
     def _start(self) -> None:
+        self._started = True
         self.status = "running"
-        self._started_wall = time.monotonic()
         self._last_command_wall = time.monotonic()
         self._publish_status()
         self._publish_state(np.zeros(self.model.nq))
@@ -247,8 +250,15 @@ class SimNode(Node):
             ready = self.state_pub.get_subscription_count() >= self.params.values["min_subscribers"]
             if self.mode == "lockstep":
                 ready = ready and self.command_sub.get_publisher_count() >= 1
-            if ready:
+            if ready and self.params.values["start_paused"]:
+                self.status = "paused"
+                self._publish_status()
+            elif ready:
                 self._start()
+            elif self.mode == "lockstep" and time.monotonic() - self._created_wall > self.params.values["command_timeout"]:
+                self._finish("failed", f"no controller publishing on {topics.EFFORT_COMMAND} (or fewer than "
+                             f"{self.params.values['min_subscribers']} readers of {topics.JOINT_STATES}) within "
+                             f"{self.params.values['command_timeout']:.1f} s")
             return
         if self.mode == "lockstep" and self.status == "running" and self._awaiting_ns is not None:
             waited = time.monotonic() - self._published_wall
@@ -269,6 +279,10 @@ class SimNode(Node):
     def _srv_resume(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self.status != "paused":
             response.success, response.message = False, f"cannot resume: simulator is {self.status}"
+            return response
+        if not self._started:
+            self._start()
+            response.success, response.message = True, "started at t = 0"
             return response
         self.status = "running"
         self._last_command_wall = time.monotonic()

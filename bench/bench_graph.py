@@ -1,0 +1,508 @@
+"""How fast the lockstep loop runs over DDS, next to what the middleware allows here.
+
+One run on one machine prints:
+
+(a) round trips per second of a bare rclpy ping-pong between two processes with
+    the lockstep loop's message types and QoS (sensor_msgs/JointState out with
+    position, velocity and effort, JointState back with effort, stamped like the
+    loop, :data:`rpp_msgs_py.topics.STREAM_QOS`; each side on a
+    SingleThreadedExecutor to which its node is added once): the middleware's limit;
+(b) steps per second of the lockstep loop, simulator + controller + recorder as
+    separate processes started by :class:`rpp_control.harness.Harness`
+    (``processes=True``). The harness's ``wall_time`` includes starting the
+    processes and discovery, so the stepping rate is taken from the bag: (steps - 1)
+    over the span of the DDS source timestamps (``publish_time``) of /joint_states,
+    i.e. measured on the simulator's side. The span of the recorder's receive times
+    (``log_time``) is printed as a cross-check;
+(c) steps per second of the same loop without DDS: ``Simulation.step`` and the law's
+    ``compute`` (with the reference sample) called in a plain Python loop;
+
+and b/a against the goal b/a >= 0.6. Below the goal it adds a profile hint: the cost
+per step of each piece of the simulator's and controller's work, timed in this
+process on the real nodes and the core they call, and ping-pong variants that
+isolate the executor style and the recorder.
+
+Run: ``python bench/bench_graph.py [--steps N]`` (about 30 s at the default N).
+Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in a leased
+ROS domain of its own (:mod:`rpp_msgs_py.dds`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import timeit
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"   # before rclpy is imported anywhere
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from rpp_msgs_py.dds import DomainLease, localhost_env  # noqa: E402
+
+SCENARIO = "exp1_joint_pd_step"
+GOAL_RATIO = 0.6
+PING_TOPIC = "/bench/ping"
+PONG_TOPIC = "/bench/pong"
+JOINT_NAMES = ("theta1", "d2", "d3")
+WARMUP_ROUND_TRIPS = 200
+STALL_TIMEOUT_S = 15.0
+#: Ping-pong executor styles: ``executor``: a SingleThreadedExecutor, node added once;
+#: ``spin_once``: the pinger calls rclpy.spin_once(node) per iteration (as rpp_sim's main
+#: does; the echo side spins with rclpy.spin, as rpp_controller does); ``events``: the
+#: EventsExecutor of rclpy.experimental on both sides.
+STYLES = ("executor", "spin_once", "events")
+
+
+# --- (a) the ping-pong: child-process roles ------------------------------------------
+def _executor(style: str, context: Any) -> Any:
+    from rclpy.executors import SingleThreadedExecutor
+
+    if style == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def _stamp(k: int) -> Any:
+    """The stamp of lockstep step k at dt = 1 ms, as the simulator writes it."""
+    from builtin_interfaces.msg import Time
+
+    ns = k * 1_000_000
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def role_echo(style: str) -> int:
+    """Answer every ping with a JointState carrying effort only, stamped like the ping
+    (what rpp_controller sends back), until SIGINT."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from sensor_msgs.msg import JointState
+
+    from rpp_msgs_py.topics import STREAM_QOS
+
+    rclpy.init()
+    node = rclpy.create_node("bench_echo")
+    reply = JointState(name=list(JOINT_NAMES), effort=[0.0, 0.0, 0.0])
+    pub = node.create_publisher(JointState, PONG_TOPIC, STREAM_QOS)
+
+    def on_ping(msg: JointState) -> None:
+        reply.header.stamp = msg.header.stamp
+        reply.effort = [1.0, -2.0, 3.0]
+        pub.publish(reply)
+
+    node.create_subscription(JointState, PING_TOPIC, on_ping, STREAM_QOS)
+    executor = _executor("executor" if style == "spin_once" else style, node.context)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def role_ping(style: str, round_trips: int, min_readers: int) -> int:
+    """Send JointState pings (3 names, position, velocity, effort), the next one from
+    the callback of the previous answer, and print the round-trip rate as JSON."""
+    import rclpy
+    from sensor_msgs.msg import JointState
+
+    from rpp_msgs_py.topics import STREAM_QOS
+
+    rclpy.init()
+    node = rclpy.create_node("bench_ping")
+    ping = JointState(name=list(JOINT_NAMES))
+    pub = node.create_publisher(JointState, PING_TOPIC, STREAM_QOS)
+    total = WARMUP_ROUND_TRIPS + round_trips
+    progress = {"k": 0, "t0": 0.0, "t1": 0.0}
+
+    def send(k: int) -> None:
+        ping.header.stamp = _stamp(k)
+        ping.position = [0.1 * k, 0.2, 0.3]
+        ping.velocity = [0.0, 0.1, 0.2]
+        ping.effort = [1.0, 2.0, 3.0]
+        pub.publish(ping)
+
+    def on_pong(msg: JointState) -> None:
+        k = progress["k"]
+        if msg.header.stamp != _stamp(k):
+            return
+        k = progress["k"] = k + 1
+        if k == WARMUP_ROUND_TRIPS:
+            progress["t0"] = time.perf_counter()
+        if k == total:
+            progress["t1"] = time.perf_counter()
+            return
+        send(k)
+
+    sub = node.create_subscription(JointState, PONG_TOPIC, on_pong, STREAM_QOS)
+    executor = _executor(style, node.context)
+    if style == "spin_once":
+        def spin() -> None:
+            rclpy.spin_once(node, executor=executor, timeout_sec=0.1)
+    else:
+        executor.add_node(node)
+
+        def spin() -> None:
+            executor.spin_once(timeout_sec=0.1)
+    result: dict[str, Any] = {"style": style}
+    deadline = time.monotonic() + 30.0
+    while pub.get_subscription_count() < min_readers or sub.get_publisher_count() < 1:
+        spin()
+        if time.monotonic() > deadline:
+            result["error"] = (f"discovery: {pub.get_subscription_count()} readers of {PING_TOPIC} "
+                               f"(need {min_readers}), {sub.get_publisher_count()} writers of {PONG_TOPIC}")
+            break
+    if "error" not in result:
+        time.sleep(0.2)   # let the readers' side of the match settle too
+        send(0)
+        last, last_k = time.monotonic(), 0
+        while progress["k"] < total:
+            spin()
+            if progress["k"] != last_k:
+                last, last_k = time.monotonic(), progress["k"]
+            elif time.monotonic() - last > STALL_TIMEOUT_S:
+                result["error"] = f"stalled after {last_k} round trips"
+                break
+    if "error" not in result:
+        elapsed = progress["t1"] - progress["t0"]
+        result.update(round_trips=round_trips, seconds=elapsed, rate=round_trips / elapsed)
+    print(json.dumps(result), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0 if "error" not in result else 1
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """SIGINT, then SIGKILL after 10 s: only for processes this script started."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def ping_pong(round_trips: int, style: str = "executor", with_recorder: bool = False) -> float:
+    """Round trips per second between two fresh processes in a leased domain; with
+    ``with_recorder`` a third process, rpp_recorder, records both topics."""
+    me = str(Path(__file__).resolve())
+    with DomainLease() as domain_id, tempfile.TemporaryDirectory(prefix="rpp_bench_") as tmp:
+        env = localhost_env(domain_id)
+        procs = [subprocess.Popen([sys.executable, me, "--role", "echo", "--style", style], env=env,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+        if with_recorder:
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "rpp_msgs_py.recorder_node", "--ros-args",
+                 "-p", f"output:={tmp}/pingpong.mcap", "-p", f"topics:=[{PING_TOPIC},{PONG_TOPIC}]"],
+                env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        try:
+            out = subprocess.run(
+                [sys.executable, me, "--role", "ping", "--style", style, "--steps", str(round_trips),
+                 "--min-readers", str(2 if with_recorder else 1)],
+                env=env, capture_output=True, text=True, timeout=120)
+        finally:
+            for proc in procs:
+                _stop(proc)
+        lines = out.stdout.strip().splitlines()
+        if not lines:
+            raise RuntimeError(f"ping-pong ({style}) printed nothing; stderr:\n{out.stderr[-2000:]}")
+        result = json.loads(lines[-1])
+        if "error" in result:
+            raise RuntimeError(f"ping-pong ({style}): {result['error']}")
+        return float(result["rate"])
+
+
+# --- (b) the lockstep loop over DDS ------------------------------------------------
+def lockstep_rate(steps: int) -> dict[str, float]:
+    """Run the scenario for ``steps`` steps with each node its own process; the stepping
+    rate from the bag (publish_time and log_time spans of /joint_states) and the harness's
+    wall-time rate (which includes process start-up and discovery)."""
+    from mcap.reader import make_reader
+
+    from rpp_control.harness import Harness
+    from rpp_control.scenario import Scenario
+
+    scenario = Scenario.load(SCENARIO)
+    dt = float(scenario.parameters["rpp_sim"].get("dt", 1e-3))
+    with Harness() as harness:
+        result = harness.run(scenario, duration=steps * dt, processes=True, timeout=300.0)
+        publish_ns, log_ns = [], []
+        with open(result.bag, "rb") as stream:
+            for _, _, message in make_reader(stream).iter_messages(topics=["/joint_states"]):
+                publish_ns.append(message.publish_time)
+                log_ns.append(message.log_time)
+    if result.steps != steps or len(publish_ns) != steps:
+        raise RuntimeError(f"expected {steps} steps and /joint_states messages, got {result.steps} steps and "
+                           f"{len(publish_ns)} messages (status {result.status})")
+    publish_span = (max(publish_ns) - min(publish_ns)) * 1e-9
+    log_span = (max(log_ns) - min(log_ns)) * 1e-9
+    return {"steps": steps, "publish_rate": (steps - 1) / publish_span, "log_rate": (steps - 1) / log_span,
+            "wall_time": result.wall_time, "wall_rate": steps / result.wall_time,
+            "dropped_commands": float(result.status.get("dropped_commands", 0))}
+
+
+# --- (c) the same loop without DDS -------------------------------------------------
+def _core(scenario_name: str = SCENARIO) -> dict[str, Any]:
+    """The simulator and controller core of a scenario, built as the nodes build them
+    (parameter defaults + scenario values, validated by the nodes' own builders)."""
+    from rpp_control.controller_node import controller_config
+    from rpp_control.controller_node import parameter_specs as controller_specs
+    from rpp_control.scenario import Scenario
+    from rpp_sim.description import RppParameters
+    from rpp_sim.model import RppModel
+    from rpp_sim.sim_node import parameter_specs as sim_specs
+    from rpp_sim.sim_node import sim_config
+    from rpp_sim.simulator import Simulation
+
+    scenario = Scenario.load(scenario_name)
+
+    def values(specs: list[Any], node: str) -> dict[str, Any]:
+        given = scenario.node_parameters(node)
+        return {s.name: s.coerce(given.get(s.name, s.default)) for s in specs}
+
+    sim_values, ctrl_values = values(sim_specs(), "rpp_sim"), values(controller_specs(), "rpp_controller")
+    sim_model = RppModel(RppParameters.from_yaml(sim_values["robot_parameters_file"] or None))
+    ctrl_params = RppParameters.from_yaml(ctrl_values["robot_parameters_file"] or None)
+    ctrl_model = RppModel(ctrl_params.with_mass_scale(ctrl_values["model_mass_scale"]))
+    sim = Simulation(sim_model, sim_config(sim_values).validate(sim_model))
+    return {"scenario": scenario, "sim": sim, "sim_model": sim_model, "ctrl_model": ctrl_model,
+            "config": controller_config(ctrl_values, ctrl_model), "sim_values": sim_values,
+            "ctrl_values": ctrl_values}
+
+
+def plain_loop_rate(steps: int, repeats: int = 3) -> float:
+    """Steps per second of Simulation.step + reference.sample + law.compute in a plain
+    loop (best of ``repeats``), with the state the controller would receive."""
+    from rpp_control.laws import RobotState
+
+    best = 0.0
+    for _ in range(repeats):
+        core = _core()
+        sim, model, cfg = core["sim"], core["ctrl_model"], core["config"]
+        law_state = cfg.law.initial_state(model, RobotState(sim.t, sim.q, sim.qdot, sim.contact_wrench()))
+        start = time.perf_counter()
+        for _ in range(steps):
+            state = RobotState(sim.t, sim.q, sim.qdot, sim.contact_wrench())
+            out = cfg.law.compute(model, state, cfg.reference.sample(state.t), cfg.gains, cfg.options, law_state)
+            law_state = out.internal
+            sim.step(out.tau)
+        best = max(best, steps / (time.perf_counter() - start))
+    return best
+
+
+# --- the profile hint ---------------------------------------------------------------
+def _cost_us(f: Callable[[], object], target_s: float = 0.05) -> float:
+    """Median cost of one call of f in microseconds (5 repeats of about target_s / 5)."""
+    number = max(1, int(target_s / 5 / max(timeit.timeit(f, number=1), 1e-7)))
+    return float(np.median(timeit.repeat(f, number=number, repeat=5))) / number * 1e6
+
+
+def profile_costs() -> list[tuple[str, str, float]]:
+    """(process, piece of work, microseconds per step) of the simulator's and the
+    controller's work, timed in this process: the core calls, message building,
+    serialization, publishing (to a topic without readers: serialization + the rmw
+    write, no delivery), the real nodes' callbacks and an idle executor turn."""
+    import rclpy
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from rpp_control.laws import RobotState
+    from rpp_msgs_py import convert, topics
+
+    core = _core()
+    sim, sim_model, model, cfg = core["sim"], core["sim_model"], core["ctrl_model"], core["config"]
+    names = sim_model.joint_names
+    for _ in range(50):   # a state off the initial rest
+        sim.step(np.array([5.0, 20.0, 5.0]))
+    q, qdot, t = sim.q.copy(), sim.qdot.copy(), sim.t
+    tau = np.array([1.0, 2.0, 3.0])
+    state_msg = convert.joint_state(names, t, q, qdot, tau)
+    command_msg = convert.joint_state(names, t, effort=tau)
+    ref = cfg.reference.sample(t)
+    robot_state = RobotState(t, q, qdot, np.zeros(3))
+    out = cfg.law.compute(model, robot_state, ref, cfg.gains, cfg.options, None)
+
+    def build_sim_messages() -> tuple[Any, ...]:
+        return (Clock(clock=convert.time_msg(t)), convert.wrench(t, sim.contact_wrench(), topics.FRAME0),
+                convert.pose(t, sim_model.fk(q, "0"), topics.FRAME0), convert.joint_state(names, t, q, qdot, tau))
+
+    def build_controller_messages() -> tuple[Any, ...]:
+        return (convert.joint_state(names, t, effort=out.tau), convert.joint_state(names, t, ref.q, ref.qdot, ref.qddot),
+                convert.joint_state(names, t, out.error, out.error_dot))
+
+    sim_messages, ctrl_messages = build_sim_messages(), build_controller_messages()
+    rows: list[tuple[str, str, float]] = [
+        ("sim", "Simulation.step (forward dynamics, integration)", _cost_us(lambda: sim.step(tau))),
+        ("sim", "contact_wrench + fk for the published h_e and pose",
+         _cost_us(lambda: (sim.contact_wrench(), sim_model.fk(q, "0")))),
+        ("sim", "build Clock, WrenchStamped, PoseStamped, JointState (convert.*)", _cost_us(build_sim_messages)),
+        ("sim", "serialize those 4 messages (CDR)",
+         _cost_us(lambda: [serialize_message(m) for m in sim_messages])),
+        ("sim", "decode the command (convert.joint_arrays + time_ns)",
+         _cost_us(lambda: (convert.joint_arrays(command_msg, names, fields=("effort",)),
+                           convert.time_ns(command_msg.header.stamp)))),
+        ("controller", "decode the state (convert.joint_arrays)", _cost_us(lambda: convert.joint_arrays(state_msg, names))),
+        ("controller", f"reference.sample + {cfg.law.name}.compute",
+         _cost_us(lambda: cfg.law.compute(model, robot_state, cfg.reference.sample(t), cfg.gains, cfg.options, None))),
+        ("controller", "build command, reference, error JointStates", _cost_us(build_controller_messages)),
+        ("controller", "serialize those 3 messages (CDR)",
+         _cost_us(lambda: [serialize_message(m) for m in ctrl_messages])),
+    ]
+
+    with DomainLease() as domain_id:
+        context = rclpy.context.Context()
+        rclpy.init(context=context, domain_id=domain_id)
+        try:
+            node = rclpy.create_node("bench_publish", context=context)
+            pubs = [node.create_publisher(type(m), f"/bench/unread_{i}", topics.STREAM_QOS)
+                    for i, m in enumerate(sim_messages + ctrl_messages)]
+            rows.append(("sim", "publish those 4 (no reader: serialize + rmw write)",
+                         _cost_us(lambda: [p.publish(m) for p, m in zip(pubs[:4], sim_messages)])))
+            rows.append(("controller", "publish those 3 (no reader: serialize + rmw write)",
+                         _cost_us(lambda: [p.publish(m) for p, m in zip(pubs[4:], ctrl_messages)])))
+            node.destroy_node()
+            rows.extend(_node_costs(context, core, state_msg, tau))
+        finally:
+            context.try_shutdown()
+    return rows
+
+
+def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndarray) -> list[tuple[str, str, float]]:
+    """The real nodes' per-step work and an idle executor turn, timed on nodes built in
+    ``context`` from the scenario's parameters. Uses the nodes' private callbacks, so a
+    rename degrades to a note rather than a failure."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from rpp_control.controller_node import ControllerNode
+    from rpp_sim.sim_node import SimNode
+
+    scenario = core["scenario"]
+    rows: list[tuple[str, str, float]] = []
+    # min_subscribers high: the simulator stays "waiting", so nothing steps on its own.
+    sim_overrides = {**scenario.node_parameters("rpp_sim"), "min_subscribers": 100, "duration": 0.0}
+    sim_node = SimNode(context=context, parameter_overrides=[Parameter(k, value=v) for k, v in sim_overrides.items()])
+    ctrl_node = ControllerNode(context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in scenario.node_parameters("rpp_controller").items()])
+    try:
+        try:
+            rows.append(("sim", "SimNode._publish_state (the 4 messages, built + published)",
+                         _cost_us(lambda: sim_node._publish_state(tau))))
+        except AttributeError as exc:
+            rows.append(("sim", f"SimNode._publish_state unavailable ({exc})", float("nan")))
+        try:
+            rows.append(("controller", "ControllerNode._on_state (whole control callback)",
+                         _cost_us(lambda: ctrl_node._on_state(state_msg))))
+        except AttributeError as exc:
+            rows.append(("controller", f"ControllerNode._on_state unavailable ({exc})", float("nan")))
+        executor = SingleThreadedExecutor(context=context)
+        rows.append(("sim", "rclpy.spin_once(node, timeout 0) idle: add_node + wait set + remove_node",
+                     _cost_us(lambda: rclpy.spin_once(sim_node, executor=executor, timeout_sec=0.0))))
+        executor.add_node(sim_node)
+        rows.append(("sim", "executor.spin_once(timeout 0) idle, node added once (SimNode)",
+                     _cost_us(lambda: executor.spin_once(timeout_sec=0.0))))
+        executor.remove_node(sim_node)
+        executor.add_node(ctrl_node)
+        rows.append(("controller", "executor.spin_once(timeout 0) idle (ControllerNode)",
+                     _cost_us(lambda: executor.spin_once(timeout_sec=0.0))))
+        executor.remove_node(ctrl_node)
+        executor.shutdown(timeout_sec=0)
+    finally:
+        sim_node.destroy_node()
+        ctrl_node.destroy_node()
+    return rows
+
+
+# --- main ---------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--steps", type=int, default=3000,
+                        help="lockstep steps of (b), plain-loop steps of (c) and ping-pong round trips of (a)")
+    parser.add_argument("--no-profile", action="store_true", help="skip the profile hint even below the goal")
+    parser.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
+    parser.add_argument("--style", choices=STYLES, default="executor", help=argparse.SUPPRESS)
+    parser.add_argument("--min-readers", type=int, default=1, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.role == "echo":
+        return role_echo(args.style)
+    if args.role == "ping":
+        return role_ping(args.style, args.steps, args.min_readers)
+    if args.steps < 100:
+        parser.error("--steps must be >= 100")
+
+    import rclpy  # noqa: F401  - fail early if ROS is missing
+    import pinocchio
+
+    started = time.monotonic()
+    print(f"bench_graph: {platform.node()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+          f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')}, pinocchio {pinocchio.__version__}; "
+          f"scenario {SCENARIO}, {args.steps} steps / round trips")
+    a = ping_pong(args.steps)
+    print(f"(a) bare rclpy ping-pong, 2 processes, JointState <-> JointState, STREAM_QOS: "
+          f"{a:9.0f} round trips/s  ({1e6 / a:7.1f} us each)")
+    b = lockstep_rate(args.steps)
+    print(f"(b) lockstep loop, rpp_sim + rpp_controller + rpp_recorder processes:       "
+          f"{b['publish_rate']:9.0f} steps/s        ({1e6 / b['publish_rate']:7.1f} us each)")
+    print(f"    reported: (steps - 1) / span of /joint_states publish_time (sim side) in the bag; "
+          f"log_time span gives {b['log_rate']:.0f} steps/s; harness wall_time {b['wall_time']:.2f} s "
+          f"(with start-up) gives {b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
+    c = plain_loop_rate(args.steps)
+    print(f"(c) plain Python loop, Simulation.step + reference.sample + law.compute:    "
+          f"{c:9.0f} steps/s        ({1e6 / c:7.1f} us each)")
+    ratio = b["publish_rate"] / a
+    verdict = "meets" if ratio >= GOAL_RATIO else "BELOW"
+    print(f"b/a = {ratio:.3f}   (goal b/a >= {GOAL_RATIO}: {verdict} the goal);  c/b = {c / b['publish_rate']:.1f}")
+
+    if ratio < GOAL_RATIO and not args.no_profile:
+        print_profile_hint(args.steps, a, b["publish_rate"])
+    print(f"total bench time {time.monotonic() - started:.1f} s")
+    return 0
+
+
+def print_profile_hint(steps: int, a: float, b: float) -> None:
+    """Per-step costs in the simulator and controller processes, and ping-pong variants."""
+    print("\nprofile hint: where a lockstep step's time goes (us per step, timed in-process, median of 5)")
+    rows = profile_costs()
+    for process in ("sim", "controller"):
+        for who, what, us in rows:
+            if who == process:
+                print(f"  {who:10s} {what:78s} {us:8.1f}")
+    cost = {what: us for _, what, us in rows}
+    critical = [k for k in cost if k.startswith(("Simulation.step", "SimNode._publish_state", "decode the command",
+                                                 "ControllerNode._on_state"))]
+    on_path = sum(cost[k] for k in critical)
+    print(f"  per step at (b): {1e6 / b:.0f} us; one bare round trip (a): {1e6 / a:.0f} us; Python work on the "
+          f"critical path (step + publish state + decode command + control callback): {on_path:.0f} us")
+    print(f"  left for executor turns, DDS delivery (7 messages a step, each also to the recorder) and "
+          f"CPU contention of 3 processes on {os.cpu_count()} CPUs: {1e6 / b - on_path:.0f} us")
+    n = max(1000, steps // 2)
+    for style, recorder, label in (("spin_once", False, "pinger on rclpy.spin_once(node) per turn, as rpp_sim main"),
+                                   ("events", False, "EventsExecutor (rclpy.experimental) on both sides"),
+                                   ("executor", True, "as (a), rpp_recorder recording both topics")):
+        try:
+            rate = ping_pong(n, style, recorder)
+            print(f"  ping-pong variant: {label:58s} {rate:7.0f} round trips/s ({1e6 / rate:6.1f} us, "
+                  f"{rate / a:.2f} x a)")
+        except RuntimeError as exc:
+            print(f"  ping-pong variant: {label}: failed ({exc})")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,145 @@
+"""Node behaviour over DDS: malformed commands, missing controllers, real-time mode,
+the simulator's services, every shipped scenario, and the rpp command."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from rpp_control.scenario import Scenario, available_scenarios
+from rpp_msgs_py import convert, topics
+from rpp_msgs_py.dds import DomainLease, localhost_env
+from rpp_sim.sim_node import SimNode
+
+
+def _spin(executor, until, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while not until():
+        executor.spin_once(timeout_sec=0.01)
+        assert time.monotonic() < deadline, "timed out"
+
+
+def test_malformed_commands_never_reach_the_dynamics(ros_context):
+    """A hand-written controller answers every state, but steps 10-12 with NaN, two
+    joints, wrong names: each is dropped with its reason, those steps run the brake,
+    and the simulator keeps stepping to the end."""
+    context, _ = ros_context
+    sim = SimNode(context=context, parameter_overrides=[Parameter("duration", value=0.05)])
+    peer = Node("rogue_controller", context=context)
+    pub = peer.create_publisher(JointState, topics.EFFORT_COMMAND, topics.STREAM_QOS)
+    states: list[JointState] = []
+    bad = {10: ([0.0, float("nan"), 0.0], sim.model.joint_names), 11: ([0.0, 0.0], sim.model.joint_names[:2]),
+           12: ([0.0, 0.0, 0.0], ("a", "b", "c"))}
+
+    def answer(msg: JointState) -> None:
+        k = len(states)
+        states.append(msg)
+        effort, names = bad.get(k, (list(sim.model.gravity(np.array(msg.position))), sim.model.joint_names))
+        cmd = convert.joint_state(names, 0.0, effort=effort)
+        cmd.header.stamp = msg.header.stamp
+        pub.publish(cmd)
+
+    peer.create_subscription(JointState, topics.JOINT_STATES, answer, topics.STREAM_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(sim)
+    executor.add_node(peer)
+    _spin(executor, lambda: sim.finished)
+    assert sim.status == "done" and sim.sim.step_count == 50 and len(states) == 50
+    assert sim.dropped_commands == 3 and "joint names" in sim.last_drop_reason
+    efforts = np.array([s.effort for s in states])
+    assert np.all(np.isfinite(efforts))
+    qdot = np.array([s.velocity for s in states])
+    for k in (10, 11, 12):   # the effort at state k+1 is what was applied over step k: the brake
+        assert np.allclose(efforts[k + 1], -5.0 * qdot[k], atol=1e-12)
+    executor.shutdown(timeout_sec=0)
+    sim.destroy_node()
+    peer.destroy_node()
+
+
+def test_lockstep_without_a_controller_stops_with_an_error_naming_the_topic(ros_context):
+    context, _ = ros_context
+    sim = SimNode(context=context, parameter_overrides=[Parameter("command_timeout", value=0.3),
+                                                        Parameter("min_subscribers", value=0)])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(sim)
+    started = time.monotonic()
+    _spin(executor, lambda: sim.finished, timeout=5.0)
+    assert sim.status == "failed" and topics.EFFORT_COMMAND in sim.reason
+    assert time.monotonic() - started < 2.0
+    executor.shutdown(timeout_sec=0)
+    sim.destroy_node()
+
+
+def test_realtime_without_commands_applies_the_brake_never_a_stale_torque(ros_context):
+    context, _ = ros_context
+    sim = SimNode(context=context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("min_subscribers", value=0),
+        Parameter("command_timeout", value=0.05), Parameter("brake_damping", value=2.0)])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(sim)
+    _spin(executor, lambda: sim.sim.step_count >= 200)
+    # theta1 sags under gravity, held back by the brake only: torque = -2 qdot, finite, small
+    assert sim.sim.q[0] < -1e-3 and sim.status == "running"
+    tau = sim._safe_torque()
+    assert np.allclose(tau, -2.0 * sim.sim.qdot)
+    executor.shutdown(timeout_sec=0)
+    sim.destroy_node()
+
+
+def test_pause_resume_and_reset_services(rpp_harness):
+    with rpp_harness.start(Scenario.load("exp1_joint_pd_step"), duration=1.0) as live:
+        live.spin_until_sim_time(0.2)
+        assert live.trigger("/rpp_sim/pause").success
+        live.spin_until(lambda: live.status["status"] == "paused")
+        held = live.status["steps"]
+        wait = time.monotonic() + 0.3
+        live.spin_until(lambda: time.monotonic() > wait)
+        assert live.status["steps"] == held                     # nothing steps while paused
+        assert not live.trigger("/rpp_sim/pause").success       # already paused: refused, with a message
+        assert live.trigger("/rpp_sim/resume").success
+        live.spin_until_sim_time(0.5)
+        assert live.trigger("/rpp_sim/reset").success
+        result = live.finish()
+    t = result.t
+    assert np.count_nonzero(t == 0.0) == 2                       # the start, and the reset
+    assert result.steps == 1000 and np.allclose(result.q[-1], [0.3, -0.1, 0.1], atol=0.02)
+
+
+@pytest.mark.parametrize("name", available_scenarios())
+def test_every_shipped_scenario_loads_and_runs(rpp_harness, name):
+    scenario = Scenario.load(name)
+    assert scenario.duration > 0 and scenario.description
+    result = rpp_harness.run(scenario, duration=0.2)
+    assert result.status["status"] == "done" and result.steps == 200 and len(result.q) == 200
+    assert np.all(np.isfinite(result.command))
+
+
+def test_rpp_run_prints_a_summary_and_writes_the_bag(tmp_path):
+    with DomainLease() as domain:
+        out = subprocess.run([sys.executable, "-m", "rpp_control.cli", "run", "exp1_joint_pd_step", "--duration", "0.5",
+                              "--bag", str(tmp_path / "run.mcap"), "--set", "rpp_controller.joint_pd.kp=[500,380,250]",
+                              "--json"], capture_output=True, text=True, env=localhost_env(domain), timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    summary = json.loads(out.stdout[out.stdout.index("{"):])
+    assert summary["status"] == "done" and summary["steps"] == 500
+    assert (tmp_path / "run.mcap").stat().st_size > 10_000
+    assert summary["max_torque"][0] > 100
+
+
+def test_rpp_model_prints_the_report_quantities():
+    out = subprocess.run([sys.executable, "-m", "rpp_control.cli", "model", "--q", "0.1", "-0.1", "0.1"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    assert "0.646753" in out.stdout and "0.0648917" in out.stdout and "B(q)" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "rpp_control.cli", "run", "no_such_scenario"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "no scenario 'no_such_scenario'" in bad.stderr

@@ -1,0 +1,281 @@
+"""DDS tests of rpp_recorder: real publishers, the recorder in-process and as a
+process stopped by SIGINT, SIGTERM and SIGKILL, each bag checked item by item
+against mcap.md with :func:`test_bag.check_bag`.
+
+Publishers: /joint_states (JointState, reliable, ~1 kHz), /wrench (WrenchStamped,
+best effort, ~200 Hz) and /robot_description (String, reliable transient-local,
+published once before the recorder starts). Every test has its own ROS domain
+and localhost-only discovery.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import pytest
+import rclpy
+from geometry_msgs.msg import WrenchStamped
+from mcap.reader import make_reader
+from rclpy.context import Context
+from rclpy.duration import Duration
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import Reader as RosbagsReader
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+
+from rpp_msgs_py.bag import recover
+from rpp_msgs_py.dds import DomainLease, localhost_env
+from rpp_msgs_py.recorder_node import RecorderNode
+
+# The mcap.md checklist lives in test_bag.py; make it importable in any import mode.
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_bag import ROBOT_DESCRIPTION, BagContents, TopicSpec, check_bag, joint_state, stream_prefix_counts, wrench  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+TEST_TOPICS = ("/joint_states", "/wrench", "/robot_description")
+N_JOINT_STATES = 2000
+WRENCH_EVERY = 5  # 200 Hz next to 1 kHz joint states
+BURST = 500  # joint states published back to back just before a stop signal
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float) -> bool:
+    """Poll ``predicate`` every 10 ms until it holds or ``timeout_s`` passes."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+@pytest.fixture
+def domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
+    """A ROS domain of this test's own, with discovery on localhost only."""
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
+    with DomainLease() as domain_id:
+        yield domain_id
+
+
+class Publishers:
+    """The test's publishers, in a context of their own; keeps what was sent."""
+
+    def __init__(self, domain_id: int) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node("rpp_test_publisher", context=self.context)
+        self.joint_states = self.node.create_publisher(
+            JointState, "/joint_states", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        )
+        self.wrench = self.node.create_publisher(
+            WrenchStamped, "/wrench", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        )
+        self.description = self.node.create_publisher(
+            String,
+            "/robot_description",
+            QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL),
+        )
+        self.description.publish(ROBOT_DESCRIPTION)
+        self.sent: dict[str, list[Any]] = {"/robot_description": [ROBOT_DESCRIPTION], "/joint_states": [], "/wrench": []}
+
+    def specs(self) -> dict[str, TopicSpec]:
+        """Per topic: type, the reliability/durability we offer, and the type hash
+        rclpy reports for our publisher (items 9, 15, 16)."""
+        specs = {}
+        for publisher in (self.joint_states, self.wrench, self.description):
+            (info,) = self.node.get_publishers_info_by_topic(publisher.topic_name)
+            qos = publisher.qos_profile
+            specs[publisher.topic_name] = TopicSpec(
+                info.topic_type, qos.reliability.short_key, qos.durability.short_key, str(info.topic_type_hash)
+            )
+        return specs
+
+    def wait_matched(self, recorder: subprocess.Popen[bytes] | None = None, timeout_s: float = 15.0) -> None:
+        """Until the recorder has subscribed to all three topics."""
+        publishers = (self.joint_states, self.wrench, self.description)
+
+        def matched() -> bool:
+            assert recorder is None or recorder.poll() is None, "recorder exited early"
+            return all(p.get_subscription_count() > 0 for p in publishers)
+
+        assert wait_until(matched, timeout_s), "recorder did not subscribe"
+
+    def publish(self, indices: range, *, period_s: float = 1e-3) -> None:
+        """Joint state i every ``period_s`` (absolute schedule; 0 = a burst), a wrench
+        every 5th."""
+        due = time.monotonic()
+        for i in indices:
+            self.joint_states.publish(joint_state(i))
+            self.sent["/joint_states"].append(joint_state(i))
+            if i % WRENCH_EVERY == 0:
+                self.wrench.publish(wrench(i))
+                self.sent["/wrench"].append(wrench(i))
+            due += period_s
+            time.sleep(max(0.0, due - time.monotonic()))
+
+    def wait_acked(self) -> None:
+        """Until every reliable sample is acknowledged, i.e. in the recorder's queue."""
+        for publisher in (self.joint_states, self.description):
+            assert publisher.wait_for_all_acked(Duration(seconds=5))
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+@pytest.fixture
+def publishers(domain: int) -> Iterator[Publishers]:
+    pubs = Publishers(domain)
+    yield pubs
+    pubs.close()
+
+
+def start_recorder(domain: int, output: Path, log: Path, *parameters: str) -> subprocess.Popen[bytes]:
+    """``python -m rpp_msgs_py.recorder_node`` on the test topics, logging to ``log``."""
+    env = localhost_env(domain)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+    topic_list = "[" + ", ".join(f"'{t}'" for t in TEST_TOPICS) + "]"
+    arguments = [f"output:={output}", f"topics:={topic_list}", "discovery_period:=0.1", *parameters]
+    command = [sys.executable, "-m", "rpp_msgs_py.recorder_node", "--ros-args"]
+    for argument in arguments:
+        command += ["-p", argument]
+    with open(log, "wb") as log_file:
+        return subprocess.Popen(command, env=env, cwd=log.parent, stdout=log_file, stderr=subprocess.STDOUT)
+
+
+def assert_recorded_what_was_sent(contents: BagContents, sent: dict[str, list[Any]]) -> None:
+    """Item 19 and no drops: reliable topics exactly as sent, in order; the best-effort
+    /wrench an in-order subset of at least 95 %; every message carries the sender's
+    timestamp as publish_time, earlier than its receive time (two-argument callback)."""
+    recorded = {topic: [r.message for r in contents.messages.get(topic, [])] for topic in sent}
+    assert recorded["/joint_states"] == sent["/joint_states"], "every joint state, nothing dropped"
+    assert recorded["/robot_description"] == sent["/robot_description"], "transient-local sample received"
+    frame_ids = [m.header.frame_id for m in sent["/wrench"]]
+    positions = [frame_ids.index(m.header.frame_id) for m in recorded["/wrench"]]
+    assert positions == sorted(positions) and all(recorded["/wrench"][k] == sent["/wrench"][p] for k, p in enumerate(positions))
+    assert len(recorded["/wrench"]) >= 0.95 * len(sent["/wrench"])
+    for topic in sent:
+        assert all(r.publish_time < r.log_time for r in contents.messages.get(topic, [])), "items 20, 22"
+
+
+def test_in_process_recorder_records_every_topic_of_the_graph(domain: int, publishers: Publishers, tmp_path: Path) -> None:
+    """Unset ``topics``: every topic, /rosout and /parameter_events included; all 2000
+    joint states at 1 kHz; message_counts() reports progress; checklist items 1-25."""
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    output = tmp_path / "in_process.mcap"
+    start_ns = time.time_ns()
+    recorder = RecorderNode(
+        context=context,
+        parameter_overrides=[
+            Parameter("output", value=str(output)),
+            Parameter("discovery_period", value=0.1),
+            Parameter("chunk_size", value=64 * 1024),
+        ],
+    )
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        publishers.wait_matched()
+        assert recorder.message_counts()["/joint_states"] == 0
+        publishers.publish(range(N_JOINT_STATES))
+        assert wait_until(lambda: recorder.message_counts()["/joint_states"] >= N_JOINT_STATES, 5.0)
+        wait_until(lambda: recorder.message_counts()["/wrench"] >= len(publishers.sent["/wrench"]), 1.0)
+        specs = publishers.specs()
+        recorder.close()
+        end_ns = time.time_ns()
+        assert recorder.message_counts()["/joint_states"] == N_JOINT_STATES
+    finally:
+        executor.shutdown()
+        spinner.join(timeout=5)
+        recorder.destroy_node()
+        context.try_shutdown()
+    specs["/rosout"] = TopicSpec("rcl_interfaces/msg/Log")
+    specs["/parameter_events"] = TopicSpec("rcl_interfaces/msg/ParameterEvent")
+    contents = check_bag(output, specs, time_window_ns=(start_ns, end_ns))
+    assert_recorded_what_was_sent(contents, publishers.sent)
+    assert contents.messages["/rosout"], "the recorder's own log lines"
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_recorder_process_completes_the_file_when_stopped(
+    stop_signal: signal.Signals, domain: int, publishers: Publishers, tmp_path: Path
+) -> None:
+    """Item 28: SIGINT and SIGTERM both give a complete file (items 1-25) with every
+    message acknowledged before the signal, even a burst still queued in the
+    recorder's subscription when the signal comes; the counts are logged at close."""
+    output = tmp_path / "run.mcap"
+    log = tmp_path / "recorder.log"
+    start_ns = time.time_ns()
+    recorder = start_recorder(domain, output, log)
+    try:
+        publishers.wait_matched(recorder)
+        publishers.publish(range(N_JOINT_STATES - BURST))
+        publishers.publish(range(N_JOINT_STATES - BURST, N_JOINT_STATES), period_s=0.0)
+        publishers.wait_acked()
+        recorder.send_signal(stop_signal)
+        specs = publishers.specs()
+        assert recorder.wait(timeout=10) == 0, log.read_text()
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.wait()
+    contents = check_bag(output, specs, time_window_ns=(start_ns, time.time_ns()))
+    assert_recorded_what_was_sent(contents, publishers.sent)
+    assert f"/joint_states: {N_JOINT_STATES}" in log.read_text()
+
+
+def test_sigkill_leaves_a_prefix_that_recover_completes(domain: int, publishers: Publishers, tmp_path: Path) -> None:
+    """Item 28. While the topics idle, everything received reaches the disk within a
+    flush period. Then kill -9 mid-stream: the Python readers refuse the file, a
+    StreamReader reads its complete prefix, and recover() turns it into a
+    checklist-valid bag with all of it: the first joint states in order, losing at
+    most about one flush period before the kill."""
+    output = tmp_path / "killed.mcap"
+    flush_period_s = 0.1
+    recorder = start_recorder(
+        domain, output, tmp_path / "recorder.log", "chunk_size:=16384", f"flush_period:={flush_period_s}"
+    )
+    idle_at, kill_at = 500, 1500
+    try:
+        publishers.wait_matched(recorder)
+        specs = publishers.specs()
+        publishers.publish(range(idle_at))
+        # Idle now: no message closes the open chunk, the recorder's flush timer must.
+        assert wait_until(lambda: stream_prefix_counts(output).get("/joint_states") == idle_at, 0.5 + flush_period_s)
+        publishers.publish(range(idle_at, kill_at))
+        recorder.kill()
+        publishers.publish(range(kill_at, kill_at + 200))  # publishing goes on; nobody records
+        assert recorder.wait(timeout=5) == -signal.SIGKILL
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.wait()
+
+    with open(output, "rb") as stream, pytest.raises(Exception):  # noqa: B017 - mcap: no footer
+        make_reader(stream).get_summary()
+    with pytest.raises(Exception):  # noqa: B017 - rosbags: invalid end magic
+        RosbagsReader(output).open()
+    prefix = stream_prefix_counts(output)
+
+    recovered = tmp_path / "recovered.mcap"
+    recovered_counts = {topic: n for topic, n in recover(output, recovered).items() if n}
+    assert recovered_counts == prefix, "recover keeps every complete chunk"
+    contents = check_bag(recovered, specs)
+    joint_states = [r.message for r in contents.messages["/joint_states"]]
+    assert joint_states == publishers.sent["/joint_states"][: len(joint_states)], "a gap-free prefix"
+    # At 1 kHz a flush period holds 100 samples; allow 0.3 s more for delivery and load.
+    max_lost = int(1000 * (flush_period_s + 0.3))
+    assert kill_at - max_lost <= len(joint_states) <= kill_at
+    assert [r.message for r in contents.messages["/robot_description"]] == [ROBOT_DESCRIPTION]
