@@ -22,7 +22,7 @@ per step of each piece of the simulator's and controller's work, timed in this
 process on the real nodes and the core they call, and ping-pong variants that
 isolate the executor style and the recorder.
 
-Run: ``python bench/bench_graph.py [--steps N]`` (about 30 s at the default N).
+Run: ``python bench/bench_graph.py [--steps N]`` (about a minute at the default N).
 Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in a leased
 ROS domain of its own (:mod:`rpp_msgs_py.dds`).
 """
@@ -57,24 +57,23 @@ PONG_TOPIC = "/bench/pong"
 JOINT_NAMES = ("theta1", "d2", "d3")
 WARMUP_ROUND_TRIPS = 200
 STALL_TIMEOUT_S = 15.0
-#: Ping-pong executor styles: ``executor``: a SingleThreadedExecutor, node added once;
-#: ``spin_once``: the pinger calls rclpy.spin_once(node) per iteration (as rpp_sim's main
-#: does; the echo side spins with rclpy.spin, as rpp_controller does); ``events``: the
-#: EventsExecutor of rclpy.experimental on both sides.
-STYLES = ("executor", "spin_once", "events")
+#: Rates are the best of a few runs: other work on the machine only ever lowers them.
+PING_PONG_RUNS = 3
+LOCKSTEP_RUNS = 2
+VARIANT_RUNS = 2
+#: How the pinger spins (the echo side always uses rclpy.spin, as rpp_controller does):
+#: ``executor``: a SingleThreadedExecutor with the node added once; ``spin_once``:
+#: rclpy.spin_once(node) per turn, which adds and removes the node each time (rpp_sim's main).
+#: (rclpy.experimental.EventsExecutor, rclpy 7.1.6 here, stalled at 0 round trips and
+#: busy-looped ignoring SIGINT, so it is not offered.)
+STYLES = ("executor", "spin_once")
+#: What a round trip carries: ``bare``: one JointState each way; ``lockstep``: the lockstep
+#: loop's messages: Clock, WrenchStamped, PoseStamped then the JointState out, the answer
+#: then two more JointStates back, the wrench also subscribed by the echo side.
+SHAPES = ("bare", "lockstep")
 
 
 # --- (a) the ping-pong: child-process roles ------------------------------------------
-def _executor(style: str, context: Any) -> Any:
-    from rclpy.executors import SingleThreadedExecutor
-
-    if style == "events":
-        from rclpy.experimental import EventsExecutor
-
-        return EventsExecutor(context=context)
-    return SingleThreadedExecutor(context=context)
-
-
 def _stamp(k: int) -> Any:
     """The stamp of lockstep step k at dt = 1 ms, as the simulator writes it."""
     from builtin_interfaces.msg import Time
@@ -83,30 +82,13 @@ def _stamp(k: int) -> Any:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def role_echo(style: str) -> int:
-    """Answer every ping with a JointState carrying effort only, stamped like the ping
-    (what rpp_controller sends back), until SIGINT."""
+def _spin_forever(node: Any) -> int:
+    """rclpy.spin(node) until SIGINT, then clean up as the project's nodes do."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    from sensor_msgs.msg import JointState
 
-    from rpp_msgs_py.topics import STREAM_QOS
-
-    rclpy.init()
-    node = rclpy.create_node("bench_echo")
-    reply = JointState(name=list(JOINT_NAMES), effort=[0.0, 0.0, 0.0])
-    pub = node.create_publisher(JointState, PONG_TOPIC, STREAM_QOS)
-
-    def on_ping(msg: JointState) -> None:
-        reply.header.stamp = msg.header.stamp
-        reply.effort = [1.0, -2.0, 3.0]
-        pub.publish(reply)
-
-    node.create_subscription(JointState, PING_TOPIC, on_ping, STREAM_QOS)
-    executor = _executor("executor" if style == "spin_once" else style, node.context)
-    executor.add_node(node)
     try:
-        executor.spin()
+        rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -115,10 +97,48 @@ def role_echo(style: str) -> int:
     return 0
 
 
-def role_ping(style: str, round_trips: int, min_readers: int) -> int:
-    """Send JointState pings (3 names, position, velocity, effort), the next one from
-    the callback of the previous answer, and print the round-trip rate as JSON."""
+def role_echo(shape: str) -> int:
+    """Answer every ping with a JointState carrying effort only, stamped like the ping
+    (what rpp_controller sends back), until SIGINT. ``lockstep`` shape: also subscribe to
+    the wrench and publish two more JointStates after the answer, as rpp_controller does."""
     import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+
+    from rpp_msgs_py.topics import STREAM_QOS
+
+    rclpy.init()
+    node = rclpy.create_node("bench_echo")
+    reply = JointState(name=list(JOINT_NAMES), effort=[0.0, 0.0, 0.0])
+    extra = JointState(name=list(JOINT_NAMES), position=[0.0] * 3, velocity=[0.0] * 3, effort=[0.0] * 3)
+    pub = node.create_publisher(JointState, PONG_TOPIC, STREAM_QOS)
+    extra_pubs = [node.create_publisher(JointState, f"/bench/extra_{i}", STREAM_QOS)
+                  for i in range(2 if shape == "lockstep" else 0)]
+    wrenches: dict[int, Any] = {}
+
+    def on_ping(msg: JointState) -> None:
+        reply.header.stamp = msg.header.stamp
+        reply.effort = [1.0, -2.0, 3.0]
+        pub.publish(reply)
+        extra.header.stamp = msg.header.stamp
+        for extra_pub in extra_pubs:
+            extra_pub.publish(extra)
+
+    node.create_subscription(JointState, PING_TOPIC, on_ping, STREAM_QOS)
+    if shape == "lockstep":
+        node.create_subscription(WrenchStamped, "/bench/wrench",
+                                 lambda m: wrenches.__setitem__(m.header.stamp.nanosec, m), STREAM_QOS)
+    return _spin_forever(node)
+
+
+def role_ping(style: str, shape: str, round_trips: int, min_readers: int) -> int:
+    """Send JointState pings (3 names, position, velocity, effort), the next one from the
+    callback of the previous answer, and print the round-trip rate as JSON. ``lockstep``
+    shape: publish a Clock, a WrenchStamped and a PoseStamped before each ping, as rpp_sim does."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped, WrenchStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     from rpp_msgs_py.topics import STREAM_QOS
@@ -127,11 +147,23 @@ def role_ping(style: str, round_trips: int, min_readers: int) -> int:
     node = rclpy.create_node("bench_ping")
     ping = JointState(name=list(JOINT_NAMES))
     pub = node.create_publisher(JointState, PING_TOPIC, STREAM_QOS)
+    before: list[tuple[Any, Any]] = []
+    if shape == "lockstep":
+        before = [(node.create_publisher(Clock, "/bench/clock", STREAM_QOS), Clock()),
+                  (node.create_publisher(WrenchStamped, "/bench/wrench", STREAM_QOS), WrenchStamped()),
+                  (node.create_publisher(PoseStamped, "/bench/pose", STREAM_QOS), PoseStamped())]
     total = WARMUP_ROUND_TRIPS + round_trips
     progress = {"k": 0, "t0": 0.0, "t1": 0.0}
 
     def send(k: int) -> None:
-        ping.header.stamp = _stamp(k)
+        stamp = _stamp(k)
+        for extra_pub, msg in before:
+            if isinstance(msg, Clock):
+                msg.clock = stamp
+            else:
+                msg.header.stamp = stamp
+            extra_pub.publish(msg)
+        ping.header.stamp = stamp
         ping.position = [0.1 * k, 0.2, 0.3]
         ping.velocity = [0.0, 0.1, 0.2]
         ping.effort = [1.0, 2.0, 3.0]
@@ -150,7 +182,7 @@ def role_ping(style: str, round_trips: int, min_readers: int) -> int:
         send(k)
 
     sub = node.create_subscription(JointState, PONG_TOPIC, on_pong, STREAM_QOS)
-    executor = _executor(style, node.context)
+    executor = SingleThreadedExecutor(context=node.context)
     if style == "spin_once":
         def spin() -> None:
             rclpy.spin_once(node, executor=executor, timeout_sec=0.1)
@@ -159,7 +191,7 @@ def role_ping(style: str, round_trips: int, min_readers: int) -> int:
 
         def spin() -> None:
             executor.spin_once(timeout_sec=0.1)
-    result: dict[str, Any] = {"style": style}
+    result: dict[str, Any] = {"style": style, "shape": shape}
     deadline = time.monotonic() + 30.0
     while pub.get_subscription_count() < min_readers or sub.get_publisher_count() < 1:
         spin()
@@ -168,7 +200,7 @@ def role_ping(style: str, round_trips: int, min_readers: int) -> int:
                                f"(need {min_readers}), {sub.get_publisher_count()} writers of {PONG_TOPIC}")
             break
     if "error" not in result:
-        time.sleep(0.2)   # let the readers' side of the match settle too
+        time.sleep(0.3)   # let every reader's side of the match settle too
         send(0)
         last, last_k = time.monotonic(), 0
         while progress["k"] < total:
@@ -198,22 +230,26 @@ def _stop(proc: subprocess.Popen) -> None:
         proc.wait()
 
 
-def ping_pong(round_trips: int, style: str = "executor", with_recorder: bool = False) -> float:
-    """Round trips per second between two fresh processes in a leased domain; with
-    ``with_recorder`` a third process, rpp_recorder, records both topics."""
+def ping_pong(round_trips: int, style: str = "executor", shape: str = "bare", with_recorder: bool = False) -> float:
+    """Round trips per second between two fresh processes in a leased domain (see
+    :data:`STYLES`, :data:`SHAPES`); with ``with_recorder`` a third process, rpp_recorder,
+    records every /bench topic."""
     me = str(Path(__file__).resolve())
     with DomainLease() as domain_id, tempfile.TemporaryDirectory(prefix="rpp_bench_") as tmp:
         env = localhost_env(domain_id)
-        procs = [subprocess.Popen([sys.executable, me, "--role", "echo", "--style", style], env=env,
+        procs = [subprocess.Popen([sys.executable, me, "--role", "echo", "--shape", shape], env=env,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
         if with_recorder:
+            recorded = [PING_TOPIC, PONG_TOPIC, "/bench/clock", "/bench/wrench", "/bench/pose", "/bench/extra_0",
+                        "/bench/extra_1"]
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "rpp_msgs_py.recorder_node", "--ros-args",
-                 "-p", f"output:={tmp}/pingpong.mcap", "-p", f"topics:=[{PING_TOPIC},{PONG_TOPIC}]"],
+                 "-p", f"output:={tmp}/pingpong.mcap", "-p", f"topics:=[{','.join(recorded)}]",
+                 "-p", "discovery_period:=0.1"],
                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         try:
             out = subprocess.run(
-                [sys.executable, me, "--role", "ping", "--style", style, "--steps", str(round_trips),
+                [sys.executable, me, "--role", "ping", "--style", style, "--shape", shape, "--steps", str(round_trips),
                  "--min-readers", str(2 if with_recorder else 1)],
                 env=env, capture_output=True, text=True, timeout=120)
         finally:
@@ -221,10 +257,10 @@ def ping_pong(round_trips: int, style: str = "executor", with_recorder: bool = F
                 _stop(proc)
         lines = out.stdout.strip().splitlines()
         if not lines:
-            raise RuntimeError(f"ping-pong ({style}) printed nothing; stderr:\n{out.stderr[-2000:]}")
+            raise RuntimeError(f"ping-pong ({style}, {shape}) printed nothing; stderr:\n{out.stderr[-2000:]}")
         result = json.loads(lines[-1])
         if "error" in result:
-            raise RuntimeError(f"ping-pong ({style}): {result['error']}")
+            raise RuntimeError(f"ping-pong ({style}, {shape}): {result['error']}")
         return float(result["rate"])
 
 
@@ -255,6 +291,66 @@ def lockstep_rate(steps: int) -> dict[str, float]:
     return {"steps": steps, "publish_rate": (steps - 1) / publish_span, "log_rate": (steps - 1) / log_span,
             "wall_time": result.wall_time, "wall_rate": steps / result.wall_time,
             "dropped_commands": float(result.status.get("dropped_commands", 0))}
+
+
+def lockstep_rate_without_recorder(steps: int) -> float:
+    """Steps per second of the lockstep loop with only rpp_sim and rpp_controller as
+    processes (no recorder), timed by a probe in this process from the simulator's
+    "running" to its "done" status (the probe is matched before the controller starts,
+    so both arrive live)."""
+    import rclpy
+    import yaml
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from rpp_control.scenario import Scenario
+    from rpp_msgs_py import topics
+
+    scenario = Scenario.load(SCENARIO)
+    dt = float(scenario.parameters["rpp_sim"].get("dt", 1e-3))
+    seen: list[tuple[float, dict[str, Any]]] = []
+    with DomainLease() as domain_id, tempfile.TemporaryDirectory(prefix="rpp_bench_") as tmp:
+        params = Path(tmp) / "params.yaml"
+        sim_parameters = {**scenario.node_parameters("rpp_sim"), "duration": steps * dt, "min_subscribers": 1,
+                          "exit_on_done": True}
+        params.write_text(yaml.safe_dump({
+            "rpp_sim": {"ros__parameters": sim_parameters},
+            "rpp_controller": {"ros__parameters": scenario.node_parameters("rpp_controller")}}))
+        env = localhost_env(domain_id)
+        context = rclpy.context.Context()
+        rclpy.init(context=context, domain_id=domain_id)
+        node = rclpy.create_node("bench_status_probe", context=context)
+        node.create_subscription(String, topics.SIM_STATUS,
+                                 lambda m: seen.append((time.perf_counter(), json.loads(m.data))), topics.LATCHED_QOS)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        procs: list[subprocess.Popen] = []
+
+        def spin_until(status: tuple[str, ...], timeout: float) -> None:
+            deadline = time.monotonic() + timeout
+            while not any(s["status"] in status for _, s in seen):
+                executor.spin_once(timeout_sec=0.05)
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"no simulator status in {status} within {timeout:.0f} s; seen {seen}")
+
+        try:
+            for module in ("rpp_sim.sim_node", "rpp_control.controller_node"):
+                procs.append(subprocess.Popen([sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
+                                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                if module == "rpp_sim.sim_node":
+                    spin_until(("waiting",), 30.0)
+            spin_until(("done", "failed"), 300.0)
+        finally:
+            for proc in procs:
+                _stop(proc)
+            executor.shutdown(timeout_sec=0)
+            node.destroy_node()
+            context.try_shutdown()
+    started = min(t for t, s in seen if s["status"] == "running")
+    ended, final = next((t, s) for t, s in seen if s["status"] in ("done", "failed"))
+    if final["status"] != "done" or int(final["steps"]) != steps:
+        raise RuntimeError(f"the run without recorder ended with {final}")
+    return steps / (ended - started)
 
 
 # --- (c) the same loop without DDS -------------------------------------------------
@@ -390,8 +486,10 @@ def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndar
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
 
     from rpp_control.controller_node import ControllerNode
+    from rpp_msgs_py import topics
     from rpp_sim.sim_node import SimNode
 
     scenario = core["scenario"]
@@ -412,18 +510,22 @@ def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndar
                          _cost_us(lambda: ctrl_node._on_state(state_msg))))
         except AttributeError as exc:
             rows.append(("controller", f"ControllerNode._on_state unavailable ({exc})", float("nan")))
+        bare = rclpy.create_node("bench_bare", context=context)
+        bare.create_publisher(JointState, "/bench/bare_out", topics.STREAM_QOS)
+        bare.create_subscription(JointState, "/bench/bare_in", lambda m: None, topics.STREAM_QOS)
         executor = SingleThreadedExecutor(context=context)
         rows.append(("sim", "rclpy.spin_once(node, timeout 0) idle: add_node + wait set + remove_node",
-                     _cost_us(lambda: rclpy.spin_once(sim_node, executor=executor, timeout_sec=0.0))))
-        executor.add_node(sim_node)
-        rows.append(("sim", "executor.spin_once(timeout 0) idle, node added once (SimNode)",
-                     _cost_us(lambda: executor.spin_once(timeout_sec=0.0))))
-        executor.remove_node(sim_node)
-        executor.add_node(ctrl_node)
-        rows.append(("controller", "executor.spin_once(timeout 0) idle (ControllerNode)",
-                     _cost_us(lambda: executor.spin_once(timeout_sec=0.0))))
-        executor.remove_node(ctrl_node)
+                     _cost_us(lambda: rclpy.spin_once(sim_node, executor=executor, timeout_sec=0.0), 0.1)))
         executor.shutdown(timeout_sec=0)
+        for who, label, node in (("sim", "SimNode", sim_node), ("controller", "ControllerNode", ctrl_node),
+                                 ("either", "bare node: 1 publisher, 1 subscription", bare)):
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(node)
+            rows.append((who, f"executor.spin_once(timeout 0) idle, node added once ({label})",
+                         _cost_us(lambda: executor.spin_once(timeout_sec=0.0), 0.1)))
+            executor.remove_node(node)
+            executor.shutdown(timeout_sec=0)
+        bare.destroy_node()
     finally:
         sim_node.destroy_node()
         ctrl_node.destroy_node()
@@ -438,31 +540,38 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-profile", action="store_true", help="skip the profile hint even below the goal")
     parser.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
     parser.add_argument("--style", choices=STYLES, default="executor", help=argparse.SUPPRESS)
+    parser.add_argument("--shape", choices=SHAPES, default="bare", help=argparse.SUPPRESS)
     parser.add_argument("--min-readers", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == "echo":
-        return role_echo(args.style)
+        return role_echo(args.shape)
     if args.role == "ping":
-        return role_ping(args.style, args.steps, args.min_readers)
+        return role_ping(args.style, args.shape, args.steps, args.min_readers)
     if args.steps < 100:
         parser.error("--steps must be >= 100")
 
-    import rclpy  # noqa: F401  - fail early if ROS is missing
     import pinocchio
+    import rclpy  # noqa: F401  - fail early if ROS is missing
 
     started = time.monotonic()
-    print(f"bench_graph: {platform.node()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
-          f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')}, pinocchio {pinocchio.__version__}; "
-          f"scenario {SCENARIO}, {args.steps} steps / round trips")
-    a = ping_pong(args.steps)
+    load = os.getloadavg()[0]
+    print(f"bench_graph: {platform.node()}, {os.cpu_count()} CPUs (load average {load:.2f} at start), "
+          f"Python {platform.python_version()}, RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')}, "
+          f"pinocchio {pinocchio.__version__}; scenario {SCENARIO}, {args.steps} steps / round trips")
+    runs = [ping_pong(args.steps) for _ in range(PING_PONG_RUNS)]
+    a = max(runs)
     print(f"(a) bare rclpy ping-pong, 2 processes, JointState <-> JointState, STREAM_QOS: "
-          f"{a:9.0f} round trips/s  ({1e6 / a:7.1f} us each)")
-    b = lockstep_rate(args.steps)
+          f"{a:9.0f} round trips/s  ({1e6 / a:7.1f} us each; best of {PING_PONG_RUNS}: "
+          f"{', '.join(f'{r:.0f}' for r in runs)})")
+    lockstep_runs = [lockstep_rate(args.steps) for _ in range(LOCKSTEP_RUNS)]
+    b = max(lockstep_runs, key=lambda r: r["publish_rate"])
+    b_runs = ", ".join(f"{r['publish_rate']:.0f}" for r in lockstep_runs)
     print(f"(b) lockstep loop, rpp_sim + rpp_controller + rpp_recorder processes:       "
-          f"{b['publish_rate']:9.0f} steps/s        ({1e6 / b['publish_rate']:7.1f} us each)")
-    print(f"    reported: (steps - 1) / span of /joint_states publish_time (sim side) in the bag; "
-          f"log_time span gives {b['log_rate']:.0f} steps/s; harness wall_time {b['wall_time']:.2f} s "
-          f"(with start-up) gives {b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
+          f"{b['publish_rate']:9.0f} steps/s        ({1e6 / b['publish_rate']:7.1f} us each; best of "
+          f"{LOCKSTEP_RUNS}: {b_runs})")
+    print(f"    reported: (steps - 1) / span of /joint_states publish_time (sim side) in the bag; for that run "
+          f"the log_time span gives {b['log_rate']:.0f} steps/s, the harness wall_time {b['wall_time']:.2f} s "
+          f"(with start-up) {b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
     c = plain_loop_rate(args.steps)
     print(f"(c) plain Python loop, Simulation.step + reference.sample + law.compute:    "
           f"{c:9.0f} steps/s        ({1e6 / c:7.1f} us each)")
@@ -472,36 +581,47 @@ def main(argv: list[str] | None = None) -> int:
 
     if ratio < GOAL_RATIO and not args.no_profile:
         print_profile_hint(args.steps, a, b["publish_rate"])
-    print(f"total bench time {time.monotonic() - started:.1f} s")
+    print(f"total bench time {time.monotonic() - started:.1f} s (load average now {os.getloadavg()[0]:.2f}: "
+          f"other work on the machine lowers every rate)")
     return 0
 
 
 def print_profile_hint(steps: int, a: float, b: float) -> None:
-    """Per-step costs in the simulator and controller processes, and ping-pong variants."""
+    """Per-step costs in the simulator and controller processes, and variants of (a) and
+    (b) that isolate the recorder, the message count and the executor style."""
     print("\nprofile hint: where a lockstep step's time goes (us per step, timed in-process, median of 5)")
     rows = profile_costs()
-    for process in ("sim", "controller"):
+    for process in ("sim", "controller", "either"):
         for who, what, us in rows:
             if who == process:
-                print(f"  {who:10s} {what:78s} {us:8.1f}")
+                print(f"  {who:10s} {what:80s} {us:8.1f}")
     cost = {what: us for _, what, us in rows}
     critical = [k for k in cost if k.startswith(("Simulation.step", "SimNode._publish_state", "decode the command",
                                                  "ControllerNode._on_state"))]
     on_path = sum(cost[k] for k in critical)
     print(f"  per step at (b): {1e6 / b:.0f} us; one bare round trip (a): {1e6 / a:.0f} us; Python work on the "
           f"critical path (step + publish state + decode command + control callback): {on_path:.0f} us")
-    print(f"  left for executor turns, DDS delivery (7 messages a step, each also to the recorder) and "
-          f"CPU contention of 3 processes on {os.cpu_count()} CPUs: {1e6 / b - on_path:.0f} us")
+    print(f"  the rest, {1e6 / b - on_path:.0f} us: executor turns (one per message taken: the controller takes "
+          f"state + wrench, the sim the command), DDS delivery of 7 messages a step to 2 readers each, "
+          f"CPU contention of 3 processes on {os.cpu_count()} CPUs")
     n = max(1000, steps // 2)
-    for style, recorder, label in (("spin_once", False, "pinger on rclpy.spin_once(node) per turn, as rpp_sim main"),
-                                   ("events", False, "EventsExecutor (rclpy.experimental) on both sides"),
-                                   ("executor", True, "as (a), rpp_recorder recording both topics")):
+    print(f"  variants (best of {VARIANT_RUNS}; (b) variant {steps} steps, (a) variants {n} round trips):")
+    try:
+        rate = max(lockstep_rate_without_recorder(steps) for _ in range(VARIANT_RUNS))
+        print(f"  variant of (b): {'rpp_sim + rpp_controller only, no recorder':61s} {rate:7.0f} steps/s       "
+              f"({1e6 / rate:6.1f} us, {rate / a:.2f} x a)")
+    except RuntimeError as exc:
+        print(f"  variant of (b) without recorder: failed ({exc})")
+    for style, shape, recorder, label in (
+            ("spin_once", "bare", False, "pinger on rclpy.spin_once(node) per turn (rpp_sim main)"),
+            ("executor", "bare", True, "rpp_recorder recording both topics"),
+            ("executor", "lockstep", False, "the loop's 7 messages a step (4 out, 3 back)"),
+            ("executor", "lockstep", True, "the loop's 7 messages + rpp_recorder recording them")):
         try:
-            rate = ping_pong(n, style, recorder)
-            print(f"  ping-pong variant: {label:58s} {rate:7.0f} round trips/s ({1e6 / rate:6.1f} us, "
-                  f"{rate / a:.2f} x a)")
+            rate = max(ping_pong(n, style, shape, recorder) for _ in range(VARIANT_RUNS))
+            print(f"  variant of (a): {label:61s} {rate:7.0f} round trips/s ({1e6 / rate:6.1f} us, {rate / a:.2f} x a)")
         except RuntimeError as exc:
-            print(f"  ping-pong variant: {label}: failed ({exc})")
+            print(f"  variant of (a): {label}: failed ({exc})")
 
 
 if __name__ == "__main__":

@@ -64,8 +64,9 @@ class RunError(RuntimeError):
 
 @dataclass
 class RunResult:
-    """What a run produced: the bag, the simulator's final status and the signals as arrays
-    (one row per /joint_states message; t in sim seconds)."""
+    """What a run produced: the bag, the simulator's final status, the wall time of the
+    stepping (from t = 0 to the end, start-up excluded) and the signals as arrays (one row
+    per /joint_states message; t in sim seconds)."""
 
     scenario: Scenario
     bag: Path
@@ -217,6 +218,7 @@ class LiveRun:
         response = self.trigger("/rpp_sim/resume")
         if not response.success:
             raise RunError(f"could not start the simulator: {response.message}")
+        self._stepping_since = time.monotonic()
 
     def _on_clock(self, msg: Clock) -> None:
         self.sim_time = msg.clock.sec + 1e-9 * msg.clock.nanosec
@@ -280,7 +282,7 @@ class LiveRun:
     def finish(self) -> RunResult:
         """Run to the end of the scenario, stop every node, return the signals from the bag."""
         self.spin_until(lambda: self.finished)
-        wall = time.monotonic() - self._started
+        wall = time.monotonic() - self._stepping_since
         steps = int(self.status["steps"])
         if self.processes:
             self._wait_recorder_drained()

@@ -232,7 +232,6 @@ class BagWriter:
         self._message_count = 0
         self._closed = False
 
-    @property
     def message_counts(self) -> dict[str, int]:
         """Messages written so far per topic (every added topic, zeros included)."""
         return {name: topic.message_count for name, topic in self._topics.items()}
@@ -253,10 +252,10 @@ class BagWriter:
         """Register a topic: its Schema (once per type) and a ``cdr`` Channel.
 
         ``offered_qos`` is the list of the publishers' profiles as rosbag2 v9 maps
-        (see :func:`qos_profile_to_dict`); ``type_hash`` defaults to the one in the
-        type's share json (:func:`type_hash_from_share`) and ``definition`` to :func:`message_definition`. Raises
-        ``ValueError`` for a duplicate or relative topic or a malformed type name or
-        hash, ``LookupError`` when the definition or hash cannot be found.
+        (see :func:`qos_profile_to_dict`); ``type_hash`` defaults to
+        :func:`type_hash_from_share` and ``definition`` to :func:`message_definition`.
+        Raises ``ValueError`` for a duplicate or relative topic or a malformed type
+        name or hash, ``LookupError`` when the definition or hash cannot be found.
         """
         self._check_open()
         if not topic.startswith("/") or topic in self._topics:  # item 14
@@ -300,7 +299,8 @@ class BagWriter:
         self._message_count += 1
         self._last_log_time_ns = log_time_ns
         self._chunk_bytes += _MESSAGE_RECORD_OVERHEAD + len(data)
-        if self._chunk_bytes >= self._chunk_size or log_time_ns - self._chunk_start_ns >= self._flush_period_ns:
+        chunk_span_ns = log_time_ns - self._chunk_start_ns
+        if self._chunk_bytes >= self._chunk_size or chunk_span_ns >= self._flush_period_ns:
             self.flush()
 
     def flush(self) -> None:
@@ -431,7 +431,9 @@ def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message]
             yield record
 
 
-def recover(path_in: str | Path, path_out: str | Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE) -> dict[str, int]:
+def recover(
+    path_in: str | Path, path_out: str | Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE
+) -> dict[str, int]:
     """Rewrite a truncated MCAP bag (recorder killed: no summary or footer, maybe a
     partial chunk) as a complete file with every message of its complete chunks.
 
@@ -448,8 +450,6 @@ def recover(path_in: str | Path, path_out: str | Path, *, chunk_size: int = DEFA
             raise ValueError(f"{path_in} is not an MCAP file")
         source.seek(0)
         with BagWriter(path_out, chunk_size=chunk_size) as bag:
-            if len(head) < len(MCAP_MAGIC):
-                return bag.message_counts
             for record in _complete_records(source):
                 if isinstance(record, Schema):
                     schemas[record.id] = record
@@ -470,7 +470,7 @@ def recover(path_in: str | Path, path_out: str | Path, *, chunk_size: int = DEFA
                         log_time_ns=record.log_time,
                         publish_time_ns=record.publish_time,
                     )
-            return bag.message_counts
+            return bag.message_counts()
 
 
 def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
@@ -486,9 +486,10 @@ def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str,
             raise ValueError(f"{path} has no summary; run recover() on it first")
         wanted = set(topics) if topics is not None else None
         result: dict[str, list[tuple[int, Any]]] = {
-            channel.topic: [] for channel in summary.channels.values() if wanted is None or channel.topic in wanted
+            c.topic: [] for c in summary.channels.values() if wanted is None or c.topic in wanted
         }
         classes = {schema.id: message_class(schema.name) for schema in summary.schemas.values()}
         for schema, channel, message in reader.iter_messages(topics=list(result)):
-            result[channel.topic].append((message.log_time, deserialize_message(message.data, classes[schema.id])))
+            value = deserialize_message(message.data, classes[schema.id])
+            result[channel.topic].append((message.log_time, value))
     return result

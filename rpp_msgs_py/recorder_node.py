@@ -102,10 +102,14 @@ def _read_only(description: str, kind: int, **ranges: Any) -> ParameterDescripto
 
 
 class RecorderNode(Node):
-    """Records topics to an MCAP bag until :meth:`close` (or ``destroy_node``).
+    """Node ``rpp_recorder``: records topics to an MCAP bag until :meth:`close` (or
+    ``destroy_node``), which completes the file and logs the count per topic.
 
-    Thread-safe: :meth:`message_counts` and :meth:`close` may be called from
-    another thread than the one spinning the node.
+    Parameters (read-only, see :class:`RecorderConfig`): ``output``, ``topics``,
+    ``discovery_period``, ``chunk_size``, ``flush_period``. In-process users pass them
+    as ``parameter_overrides`` and poll :meth:`message_counts`, e.g. until N joint
+    states are in. Thread-safe: :meth:`message_counts` and :meth:`close` may be called
+    from another thread than the one spinning the node.
     """
 
     def __init__(self, **node_kwargs: Any) -> None:
@@ -171,7 +175,7 @@ class RecorderNode(Node):
     def message_counts(self) -> dict[str, int]:
         """Messages recorded so far per subscribed topic (zeros included)."""
         with self._lock:
-            return self._bag.message_counts
+            return self._bag.message_counts()
 
     def close(self) -> None:
         """Stop recording, complete the file and log the counts. Idempotent."""
@@ -181,7 +185,7 @@ class RecorderNode(Node):
             self._discovery_timer.cancel()
             self._flush_timer.cancel()
             self._bag.close()
-            counts = self._bag.message_counts
+            counts = self._bag.message_counts()
         listing = ", ".join(f"{topic}: {count}" for topic, count in counts.items())
         self.get_logger().info(f"wrote {sum(counts.values())} messages to {self.config.output} ({listing})")
 
@@ -205,25 +209,25 @@ class RecorderNode(Node):
         type_name = types[0]
         if len(types) > 1:
             self.get_logger().warning(f"{topic} has several types {list(types)}; recording {type_name}")
+        reported = str(publishers[0].topic_type_hash)
         try:
             msg_type = message_class(type_name)
             definition = message_definition(type_name)
-        except LookupError as error:
+            digest = reported if reported.startswith("RIHS01_") else type_hash_from_share(type_name)
+            with self._lock:
+                if self._bag.closed:
+                    return
+                self._bag.add_topic(
+                    topic,
+                    type_name,
+                    offered_qos=[qos_profile_to_dict(info.qos_profile) for info in publishers],
+                    type_hash=digest,
+                    definition=definition,
+                )
+        except (LookupError, ValueError) as error:  # no definition, or not a pkg/msg/Type message
             self.get_logger().warning(f"not recording {topic}: {error}")
             self._unrecordable.add(topic)
             return
-        reported = str(publishers[0].topic_type_hash)
-        digest = reported if reported.startswith("RIHS01_") else type_hash_from_share(type_name)
-        with self._lock:
-            if self._bag.closed:
-                return
-            self._bag.add_topic(
-                topic,
-                type_name,
-                offered_qos=[qos_profile_to_dict(info.qos_profile) for info in publishers],
-                type_hash=digest,
-                definition=definition,
-            )
         self._subscriptions_by_topic[topic] = self.create_subscription(
             msg_type, topic, partial(self._on_message, topic), subscription_qos(publishers), raw=True
         )
@@ -248,9 +252,9 @@ class RecorderNode(Node):
                 self._bag.flush()
 
 
-def _drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: int = 3) -> None:
-    """Take what DDS already delivered before closing: spin until ``idle_spins``
-    consecutive spins record nothing."""
+def drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: int = 3) -> None:
+    """Record what DDS has already delivered but no callback has taken yet (before a
+    close on SIGINT/SIGTERM): spin until ``idle_spins`` consecutive spins record nothing."""
     idle = 0
     while idle < idle_spins:
         before = sum(recorder.message_counts().values())
@@ -274,7 +278,7 @@ def main(args: list[str] | None = None) -> None:
     try:
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
-        _drain(executor, recorder)
+        drain(executor, recorder)
     except ExternalShutdownException:
         pass
     finally:

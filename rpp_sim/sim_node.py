@@ -29,6 +29,7 @@ from typing import Any, Mapping
 
 import numpy as np
 import rclpy
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -183,6 +184,12 @@ class SimNode(Node):
             + (f": {reason}" if reason else ""))
         self._publish_status()
 
+    def wait_for_readers(self, timeout_s: float = 5.0) -> None:
+        """Before exiting: wait until reliable readers acknowledged what was published
+        (the final status, the last states), so that nothing is lost with the process."""
+        for pub in (self.state_pub, self.wrench_pub, self.pose_pub, self.clock_pub, self.status_pub):
+            pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
     @property
     def finished(self) -> bool:
         return self.status in ("done", "failed")
@@ -315,6 +322,7 @@ def main(argv: list[str] | None = None) -> int:
             rclpy.spin_once(node, timeout_sec=0.1)
             if node.finished and node.params.values["exit_on_done"]:
                 code = 0 if node.status == "done" else 1
+                node.wait_for_readers()
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -12,6 +12,8 @@ import io
 import math
 import re
 import struct
+import subprocess
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -44,6 +46,7 @@ from rpp_msgs_py.bag import (
     share_directory,
     type_hash_from_share,
 )
+from rpp_msgs_py.dds import DomainLease, localhost_env
 
 MAGIC = bytes([0x89, 0x4D, 0x43, 0x41, 0x50, 0x30, 0x0D, 0x0A])
 CDR_LE = b"\x00\x01\x00\x00"
@@ -238,7 +241,8 @@ def check_bag(
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     counts: dict[int, int] = {}
-    chunk_spans: list[tuple[int, int, int, int, dict[int, int]]] = []  # offset, length, start, end, MI offsets
+    # Per chunk: offset, record length, first and last log time, MessageIndex offsets.
+    chunk_spans: list[tuple[int, int, int, int, dict[int, int]]] = []
     metadata_records: list[tuple[int, int, Metadata]] = []
     last_log_time = 0
     index = 0
@@ -266,10 +270,11 @@ def check_bag(
                 last_log_time = inner.log_time
                 times.append(inner.log_time)
                 in_chunk[inner.channel_id] = in_chunk.get(inner.channel_id, 0) + 1
-                _check_message(inner, schemas[channels[inner.channel_id].schema_id], time_window_ns)
-                topic = channels[inner.channel_id].topic
-                contents.messages.setdefault(topic, []).append(
-                    Recorded(inner.log_time, inner.publish_time, _deserialize(inner, schemas, channels))
+                _check_message(inner, time_window_ns)
+                channel = channels[inner.channel_id]
+                value = _deserialize(inner, schemas[channel.schema_id].name)
+                contents.messages.setdefault(channel.topic, []).append(
+                    Recorded(inner.log_time, inner.publish_time, value)
                 )
         assert in_chunk, "item 4: no chunk without messages"
         assert (record.message_start_time, record.message_end_time) == (min(times), max(times))
@@ -297,7 +302,7 @@ def check_bag(
     return contents
 
 
-def _check_message(message: Message, schema: Schema, window: tuple[int, int] | None) -> None:
+def _check_message(message: Message, window: tuple[int, int] | None) -> None:
     """Items 19-23 for one message (the decoded value is compared by the caller)."""
     assert message.data[:4] == CDR_LE, "item 19: CDR encapsulation header"
     assert message.log_time > 0, "item 20"
@@ -307,9 +312,9 @@ def _check_message(message: Message, schema: Schema, window: tuple[int, int] | N
     assert message.sequence == 0, "item 23"
 
 
-def _deserialize(message: Message, schemas: Mapping[int, Schema], channels: Mapping[int, Channel]) -> Any:
+def _deserialize(message: Message, type_name: str) -> Any:
     """Item 19: rclpy deserializes the bytes into the type the schema names."""
-    return deserialize_message(message.data, message_class(schemas[channels[message.channel_id].schema_id].name))
+    return deserialize_message(message.data, message_class(type_name))
 
 
 def _check_summary(
@@ -369,7 +374,9 @@ def _opcode(record: Any) -> int:
     }[type(record)]
 
 
-def _check_channels(channels: Mapping[int, Channel], schemas: Mapping[int, Schema], expected: Mapping[str, TopicSpec]) -> None:
+def _check_channels(
+    channels: Mapping[int, Channel], schemas: Mapping[int, Schema], expected: Mapping[str, TopicSpec]
+) -> None:
     """Items 9, 13-17 per channel, against the expected topics."""
     topics = [channel.topic for channel in channels.values()]
     assert sorted(topics) == sorted(expected), "every expected topic, each once (item 14)"
@@ -468,14 +475,18 @@ def write_test_bag(path: Path, *, n_joint: int = 2000, chunk_size: int = 32 * 10
     at 200 Hz from sample n_joint/2 on. Returns what was written per topic."""
     written: dict[str, list[Any]] = {"/robot_description": [ROBOT_DESCRIPTION], "/joint_states": [], "/wrench": []}
     with BagWriter(path, chunk_size=chunk_size) as bag:
-        bag.add_topic("/robot_description", "std_msgs/msg/String", offered_qos=[dict(PROFILE, durability="transient_local")])
-        bag.write("/robot_description", serialize_message(ROBOT_DESCRIPTION), log_time_ns=T0_NS, publish_time_ns=T0_NS - 7)
+        latched = dict(PROFILE, durability="transient_local")
+        bag.add_topic("/robot_description", "std_msgs/msg/String", offered_qos=[latched])
+        description = serialize_message(ROBOT_DESCRIPTION)
+        bag.write("/robot_description", description, log_time_ns=T0_NS, publish_time_ns=T0_NS - 7)
         bag.add_topic("/joint_states", "sensor_msgs/msg/JointState", offered_qos=[PROFILE])
         for i in range(n_joint):
             if i == n_joint // 2:
-                bag.add_topic("/wrench", "geometry_msgs/msg/WrenchStamped", offered_qos=[dict(PROFILE, reliability="best_effort")])
+                best_effort = dict(PROFILE, reliability="best_effort")
+                bag.add_topic("/wrench", "geometry_msgs/msg/WrenchStamped", offered_qos=[best_effort])
             log_time = T0_NS + (i + 1) * 1_000_000
-            bag.write("/joint_states", serialize_message(joint_state(i)), log_time_ns=log_time, publish_time_ns=log_time - 50_000)
+            sample = serialize_message(joint_state(i))
+            bag.write("/joint_states", sample, log_time_ns=log_time, publish_time_ns=log_time - 50_000)
             written["/joint_states"].append(joint_state(i))
             if i >= n_joint // 2 and i % 5 == 0:
                 bag.write("/wrench", serialize_message(wrench(i)), log_time_ns=log_time)
@@ -648,6 +659,22 @@ def test_recover_truncated_files_keeps_every_complete_chunk(tmp_path: Path) -> N
         for topic, recorded in contents.messages.items():
             assert [r.message for r in recorded] == written[topic][: len(recorded)], "a prefix, in order"
     assert sum(recover(source, tmp_path / "again.mcap").values()) == 1 + 1000 + 100, "complete file: all"
+
+
+def test_writer_core_needs_no_rclpy(tmp_path: Path) -> None:
+    """bag.py imports and writes a valid bag from raw CDR bytes with rclpy blocked."""
+    script = (
+        "import sys; sys.modules['rclpy'] = None\n"
+        "from rpp_msgs_py.bag import BagWriter\n"
+        f"with BagWriter({str(tmp_path / 'raw.mcap')!r}) as bag:\n"
+        "    bag.add_topic('/robot_description', 'std_msgs/msg/String')\n"
+        f"    bag.write('/robot_description', {serialize_message(ROBOT_DESCRIPTION)!r}, log_time_ns={T0_NS})\n"
+    )
+    with DomainLease() as domain_id:  # no DDS here, but every process gets its own domain
+        repo = Path(__file__).resolve().parents[1]
+        subprocess.run([sys.executable, "-c", script], check=True, cwd=repo, env=localhost_env(domain_id))
+    contents = check_bag(tmp_path / "raw.mcap", {"/robot_description": TopicSpec("std_msgs/msg/String")})
+    assert [r.message for r in contents.messages["/robot_description"]] == [ROBOT_DESCRIPTION]
 
 
 def test_recover_rejects_a_file_that_is_not_mcap(tmp_path: Path) -> None:
