@@ -9,11 +9,12 @@ One run on one machine prints:
     SingleThreadedExecutor to which its node is added once): the middleware's limit;
 (b) steps per second of the lockstep loop, simulator + controller + recorder as
     separate processes started by :class:`rpp_control.harness.Harness`
-    (``processes=True``). The harness's ``wall_time`` includes starting the
-    processes and discovery, so the stepping rate is taken from the bag: (steps - 1)
-    over the span of the DDS source timestamps (``publish_time``) of /joint_states,
-    i.e. measured on the simulator's side. The span of the recorder's receive times
-    (``log_time``) is printed as a cross-check;
+    (``processes=True``). The reported rate is taken from the bag: (steps - 1) over
+    the span of the DDS source timestamps (``publish_time``) of /joint_states, i.e.
+    measured on the simulator's side, whatever the harness counts in its ``wall_time``
+    (start-up once included; now from the simulator's resume to its last status, as
+    seen by the harness's probe). The span of the recorder's receive times
+    (``log_time``) and steps / ``wall_time`` are printed as cross-checks;
 (c) steps per second of the same loop without DDS: ``Simulation.step`` and the law's
     ``compute`` (with the reference sample) called in a plain Python loop;
 
@@ -267,8 +268,8 @@ def ping_pong(round_trips: int, style: str = "executor", shape: str = "bare", wi
 # --- (b) the lockstep loop over DDS ------------------------------------------------
 def lockstep_rate(steps: int) -> dict[str, float]:
     """Run the scenario for ``steps`` steps with each node its own process; the stepping
-    rate from the bag (publish_time and log_time spans of /joint_states) and the harness's
-    wall-time rate (which includes process start-up and discovery)."""
+    rate from the bag (publish_time and log_time spans of /joint_states) and steps over
+    the harness's ``wall_time``."""
     from mcap.reader import make_reader
 
     from rpp_control.harness import Harness
@@ -404,9 +405,10 @@ def plain_loop_rate(steps: int, repeats: int = 3) -> float:
 
 # --- the profile hint ---------------------------------------------------------------
 def _cost_us(f: Callable[[], object], target_s: float = 0.05) -> float:
-    """Median cost of one call of f in microseconds (5 repeats of about target_s / 5)."""
+    """Cost of one call of f in microseconds: the best of 5 repeats of about target_s / 5
+    each (other work on the machine only ever adds time)."""
     number = max(1, int(target_s / 5 / max(timeit.timeit(f, number=1), 1e-7)))
-    return float(np.median(timeit.repeat(f, number=number, repeat=5))) / number * 1e6
+    return min(timeit.repeat(f, number=number, repeat=5)) / number * 1e6
 
 
 def profile_costs() -> list[tuple[str, str, float]]:
@@ -535,7 +537,7 @@ def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndar
 # --- main ---------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=3000,
+    parser.add_argument("--steps", type=int, default=2000,
                         help="lockstep steps of (b), plain-loop steps of (c) and ping-pong round trips of (a)")
     parser.add_argument("--no-profile", action="store_true", help="skip the profile hint even below the goal")
     parser.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
@@ -570,8 +572,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{b['publish_rate']:9.0f} steps/s        ({1e6 / b['publish_rate']:7.1f} us each; best of "
           f"{LOCKSTEP_RUNS}: {b_runs})")
     print(f"    reported: (steps - 1) / span of /joint_states publish_time (sim side) in the bag; for that run "
-          f"the log_time span gives {b['log_rate']:.0f} steps/s, the harness wall_time {b['wall_time']:.2f} s "
-          f"(with start-up) {b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
+          f"the log_time span gives {b['log_rate']:.0f} steps/s, steps / harness wall_time ({b['wall_time']:.2f} s) "
+          f"{b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
     c = plain_loop_rate(args.steps)
     print(f"(c) plain Python loop, Simulation.step + reference.sample + law.compute:    "
           f"{c:9.0f} steps/s        ({1e6 / c:7.1f} us each)")
@@ -589,7 +591,7 @@ def main(argv: list[str] | None = None) -> int:
 def print_profile_hint(steps: int, a: float, b: float) -> None:
     """Per-step costs in the simulator and controller processes, and variants of (a) and
     (b) that isolate the recorder, the message count and the executor style."""
-    print("\nprofile hint: where a lockstep step's time goes (us per step, timed in-process, median of 5)")
+    print("\nprofile hint: where a lockstep step's time goes (us per step, timed in-process, best of 5)")
     rows = profile_costs()
     for process in ("sim", "controller", "either"):
         for who, what, us in rows:
