@@ -266,7 +266,7 @@ def ping_pong(round_trips: int, style: str = "executor", shape: str = "bare", wi
 
 
 # --- (b) the lockstep loop over DDS ------------------------------------------------
-def lockstep_rate(steps: int) -> dict[str, float]:
+def lockstep_rate(steps: int) -> dict[str, Any]:
     """Run the scenario for ``steps`` steps with each node its own process; the stepping
     rate from the bag (publish_time and log_time spans of /joint_states) and steps over
     the harness's ``wall_time``."""
@@ -291,7 +291,7 @@ def lockstep_rate(steps: int) -> dict[str, float]:
     log_span = (max(log_ns) - min(log_ns)) * 1e-9
     return {"steps": steps, "publish_rate": (steps - 1) / publish_span, "log_rate": (steps - 1) / log_span,
             "wall_time": result.wall_time, "wall_rate": steps / result.wall_time,
-            "dropped_commands": float(result.status.get("dropped_commands", 0))}
+            "dropped_commands": float(result.status.get("dropped_commands", 0)), "q_last": result.q[-1]}
 
 
 def lockstep_rate_without_recorder(steps: int) -> float:
@@ -336,8 +336,8 @@ def lockstep_rate_without_recorder(steps: int) -> float:
 
         try:
             for module in ("rpp_sim.sim_node", "rpp_control.controller_node"):
-                procs.append(subprocess.Popen([sys.executable, "-m", module, "--ros-args", "--params-file", str(params)],
-                                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                cmd = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params)]
+                procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
                 if module == "rpp_sim.sim_node":
                     spin_until(("waiting",), 30.0)
             spin_until(("done", "failed"), 300.0)
@@ -383,24 +383,27 @@ def _core(scenario_name: str = SCENARIO) -> dict[str, Any]:
             "ctrl_values": ctrl_values}
 
 
-def plain_loop_rate(steps: int, repeats: int = 3) -> float:
+def plain_loop_rate(steps: int, repeats: int = 3) -> tuple[float, np.ndarray]:
     """Steps per second of Simulation.step + reference.sample + law.compute in a plain
-    loop (best of ``repeats``), with the state the controller would receive."""
+    loop (best of ``repeats``), with the state the controller would receive; and q after
+    steps - 1 steps (the last state the lockstep run publishes, for a cross-check)."""
     from rpp_control.laws import RobotState
 
-    best = 0.0
+    best, q_last = 0.0, np.full(3, np.nan)
     for _ in range(repeats):
         core = _core()
         sim, model, cfg = core["sim"], core["ctrl_model"], core["config"]
         law_state = cfg.law.initial_state(model, RobotState(sim.t, sim.q, sim.qdot, sim.contact_wrench()))
         start = time.perf_counter()
-        for _ in range(steps):
+        for k in range(steps):
+            if k == steps - 1:
+                q_last = sim.q.copy()
             state = RobotState(sim.t, sim.q, sim.qdot, sim.contact_wrench())
             out = cfg.law.compute(model, state, cfg.reference.sample(state.t), cfg.gains, cfg.options, law_state)
             law_state = out.internal
             sim.step(out.tau)
         best = max(best, steps / (time.perf_counter() - start))
-    return best
+    return best, q_last
 
 
 # --- the profile hint ---------------------------------------------------------------
@@ -441,7 +444,8 @@ def profile_costs() -> list[tuple[str, str, float]]:
                 convert.pose(t, sim_model.fk(q, "0"), topics.FRAME0), convert.joint_state(names, t, q, qdot, tau))
 
     def build_controller_messages() -> tuple[Any, ...]:
-        return (convert.joint_state(names, t, effort=out.tau), convert.joint_state(names, t, ref.q, ref.qdot, ref.qddot),
+        return (convert.joint_state(names, t, effort=out.tau),
+                convert.joint_state(names, t, ref.q, ref.qdot, ref.qddot),
                 convert.joint_state(names, t, out.error, out.error_dot))
 
     sim_messages, ctrl_messages = build_sim_messages(), build_controller_messages()
@@ -455,7 +459,8 @@ def profile_costs() -> list[tuple[str, str, float]]:
         ("sim", "decode the command (convert.joint_arrays + time_ns)",
          _cost_us(lambda: (convert.joint_arrays(command_msg, names, fields=("effort",)),
                            convert.time_ns(command_msg.header.stamp)))),
-        ("controller", "decode the state (convert.joint_arrays)", _cost_us(lambda: convert.joint_arrays(state_msg, names))),
+        ("controller", "decode the state (convert.joint_arrays)",
+         _cost_us(lambda: convert.joint_arrays(state_msg, names))),
         ("controller", f"reference.sample + {cfg.law.name}.compute",
          _cost_us(lambda: cfg.law.compute(model, robot_state, cfg.reference.sample(t), cfg.gains, cfg.options, None))),
         ("controller", "build command, reference, error JointStates", _cost_us(build_controller_messages)),
@@ -482,16 +487,12 @@ def profile_costs() -> list[tuple[str, str, float]]:
 
 
 def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndarray) -> list[tuple[str, str, float]]:
-    """The real nodes' per-step work and an idle executor turn, timed on nodes built in
+    """Executor turns and the real nodes' per-step work, timed on nodes built in
     ``context`` from the scenario's parameters. Uses the nodes' private callbacks, so a
     rename degrades to a note rather than a failure."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from sensor_msgs.msg import JointState
 
     from rpp_control.controller_node import ControllerNode
-    from rpp_msgs_py import topics
     from rpp_sim.sim_node import SimNode
 
     scenario = core["scenario"]
@@ -502,6 +503,7 @@ def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndar
     ctrl_node = ControllerNode(context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in scenario.node_parameters("rpp_controller").items()])
     try:
+        rows.extend(_turn_costs(context, sim_node, ctrl_node))
         try:
             rows.append(("sim", "SimNode._publish_state (the 4 messages, built + published)",
                          _cost_us(lambda: sim_node._publish_state(tau))))
@@ -512,25 +514,77 @@ def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndar
                          _cost_us(lambda: ctrl_node._on_state(state_msg))))
         except AttributeError as exc:
             rows.append(("controller", f"ControllerNode._on_state unavailable ({exc})", float("nan")))
-        bare = rclpy.create_node("bench_bare", context=context)
-        bare.create_publisher(JointState, "/bench/bare_out", topics.STREAM_QOS)
-        bare.create_subscription(JointState, "/bench/bare_in", lambda m: None, topics.STREAM_QOS)
-        executor = SingleThreadedExecutor(context=context)
-        rows.append(("sim", "rclpy.spin_once(node, timeout 0) idle: add_node + wait set + remove_node",
-                     _cost_us(lambda: rclpy.spin_once(sim_node, executor=executor, timeout_sec=0.0), 0.1)))
-        executor.shutdown(timeout_sec=0)
-        for who, label, node in (("sim", "SimNode", sim_node), ("controller", "ControllerNode", ctrl_node),
-                                 ("either", "bare node: 1 publisher, 1 subscription", bare)):
-            executor = SingleThreadedExecutor(context=context)
-            executor.add_node(node)
-            rows.append((who, f"executor.spin_once(timeout 0) idle, node added once ({label})",
-                         _cost_us(lambda: executor.spin_once(timeout_sec=0.0), 0.1)))
-            executor.remove_node(node)
-            executor.shutdown(timeout_sec=0)
-        bare.destroy_node()
     finally:
         sim_node.destroy_node()
         ctrl_node.destroy_node()
+    return rows
+
+
+def _turn_costs(context: Any, sim_node: Any, ctrl_node: Any) -> list[tuple[str, str, float]]:
+    """The cost of one executor turn that takes one message, for each real node and a
+    bare one: publish a JointState from another node of ``context`` (same participant,
+    delivered in-process) and spin once; the publish is timed alone and subtracted. The
+    callbacks taken are cheap ones (a stale command for the waiting simulator, a
+    reference for the controller, a no-op)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from rpp_msgs_py import convert, topics
+
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+
+    rows: list[tuple[str, str, float]] = []
+    bare = rclpy.create_node("bench_bare", context=context)
+    bare.create_subscription(JointState, "/bench/bare_in", lambda m: None, topics.STREAM_QOS)
+    # 1 subscription + 5 publishers, with rclpy's default QoS event handlers (two waitables
+    # per publisher, rebuilt into every wait set) and without them.
+    with_events = rclpy.create_node("bench_events_default", context=context)
+    without_events = rclpy.create_node("bench_events_off", context=context)
+    with_events.create_subscription(JointState, "/bench/events_default_in", lambda m: None, topics.STREAM_QOS)
+    without_events.create_subscription(JointState, "/bench/events_off_in", lambda m: None, topics.STREAM_QOS,
+                                       event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+    for i in range(5):
+        with_events.create_publisher(JointState, f"/bench/events_default_out_{i}", topics.STREAM_QOS)
+        without_events.create_publisher(JointState, f"/bench/events_off_out_{i}", topics.STREAM_QOS,
+                                        event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+    source = rclpy.create_node("bench_turn_source", context=context)
+    msg = convert.joint_state(JOINT_NAMES, 0.5, position=np.zeros(3), effort=np.zeros(3))
+    cases = (("sim", "SimNode, node added once", sim_node, topics.EFFORT_COMMAND, False),
+             ("sim", "SimNode, rclpy.spin_once(node) per turn as rpp_sim main", sim_node, topics.EFFORT_COMMAND, True),
+             ("controller", "ControllerNode, node added once", ctrl_node, topics.REFERENCE_COMMAND, False),
+             ("either", "bare node with 1 subscription", bare, "/bench/bare_in", False),
+             ("either", "1 sub + 5 pubs, default QoS event handlers", with_events, "/bench/events_default_in", False),
+             ("either", "1 sub + 5 pubs, use_default_callbacks=False", without_events, "/bench/events_off_in",
+              False))
+    try:
+        for who, label, node, topic, per_turn in cases:
+            pub = source.create_publisher(JointState, topic, topics.STREAM_QOS)
+            deadline = time.monotonic() + 5.0
+            while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            executor = SingleThreadedExecutor(context=context)
+            if per_turn:
+                def turn() -> None:
+                    pub.publish(msg)
+                    rclpy.spin_once(node, executor=executor, timeout_sec=1.0)
+            else:
+                executor.add_node(node)
+
+                def turn() -> None:
+                    pub.publish(msg)
+                    executor.spin_once(timeout_sec=1.0)
+            publish_only = _cost_us(lambda: pub.publish(msg))
+            for _ in range(1100):   # drain what publish_only queued (depth 1000)
+                executor.spin_once(timeout_sec=0.0)
+            rows.append((who, f"executor turn taking 1 message ({label})", _cost_us(turn, 0.1) - publish_only))
+            if not per_turn:
+                executor.remove_node(node)
+            executor.shutdown(timeout_sec=0)
+            source.destroy_publisher(pub)
+    finally:
+        for node in (source, bare, with_events, without_events):
+            node.destroy_node()
     return rows
 
 
@@ -574,9 +628,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"    reported: (steps - 1) / span of /joint_states publish_time (sim side) in the bag; for that run "
           f"the log_time span gives {b['log_rate']:.0f} steps/s, steps / harness wall_time ({b['wall_time']:.2f} s) "
           f"{b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
-    c = plain_loop_rate(args.steps)
+    c, q_plain = plain_loop_rate(args.steps)
     print(f"(c) plain Python loop, Simulation.step + reference.sample + law.compute:    "
           f"{c:9.0f} steps/s        ({1e6 / c:7.1f} us each)")
+    print(f"    same computation as (b): max |q_c - q_b| after {args.steps - 1} steps is "
+          f"{float(np.max(np.abs(q_plain - b['q_last']))):.1e}")
     ratio = b["publish_rate"] / a
     verdict = "meets" if ratio >= GOAL_RATIO else "BELOW"
     print(f"b/a = {ratio:.3f}   (goal b/a >= {GOAL_RATIO}: {verdict} the goal);  c/b = {c / b['publish_rate']:.1f}")
@@ -593,19 +649,25 @@ def print_profile_hint(steps: int, a: float, b: float) -> None:
     (b) that isolate the recorder, the message count and the executor style."""
     print("\nprofile hint: where a lockstep step's time goes (us per step, timed in-process, best of 5)")
     rows = profile_costs()
+    width = max(len(what) for _, what, _ in rows)
     for process in ("sim", "controller", "either"):
         for who, what, us in rows:
             if who == process:
-                print(f"  {who:10s} {what:80s} {us:8.1f}")
+                print(f"  {who:10s} {what:{width}s} {us:8.1f}")
     cost = {what: us for _, what, us in rows}
-    critical = [k for k in cost if k.startswith(("Simulation.step", "SimNode._publish_state", "decode the command",
-                                                 "ControllerNode._on_state"))]
-    on_path = sum(cost[k] for k in critical)
-    print(f"  per step at (b): {1e6 / b:.0f} us; one bare round trip (a): {1e6 / a:.0f} us; Python work on the "
-          f"critical path (step + publish state + decode command + control callback): {on_path:.0f} us")
-    print(f"  the rest, {1e6 / b - on_path:.0f} us: executor turns (one per message taken: the controller takes "
-          f"state + wrench, the sim the command), DDS delivery of 7 messages a step to 2 readers each, "
-          f"CPU contention of 3 processes on {os.cpu_count()} CPUs")
+
+    def find(prefix: str) -> float:
+        return next((us for what, us in cost.items() if what.startswith(prefix)), float("nan"))
+
+    sim_turn = find("executor turn taking 1 message (SimNode, rclpy.spin_once")
+    ctrl_turn = find("executor turn taking 1 message (ControllerNode")
+    on_path = (find("Simulation.step") + find("SimNode._publish_state") + find("decode the command")
+               + find("ControllerNode._on_state") + sim_turn + 2 * ctrl_turn)
+    print(f"  per step at (b): {1e6 / b:.0f} us; one bare round trip (a): {1e6 / a:.0f} us")
+    print(f"  critical path estimate {on_path:.0f} us = sim: turn for the command + step + publish 4 messages; "
+          f"controller: 2 turns (wrench, then state) + control callback")
+    print(f"  the rest, {1e6 / b - on_path:.0f} us: DDS delivery latency (2 hops a step), the recorder taking 7 "
+          f"messages a step (one executor turn each) and CPU contention of 3 processes on {os.cpu_count()} CPUs")
     n = max(1000, steps // 2)
     print(f"  variants (best of {VARIANT_RUNS}; (b) variant {steps} steps, (a) variants {n} round trips):")
     try:

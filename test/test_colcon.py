@@ -44,6 +44,7 @@ WORKSPACE_DIRS = ("build", "install", "log")
 
 
 def _run(cmd: list[str], env: dict[str, str], timeout: float, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``cmd`` to completion, capturing its text output."""
     return subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
 
 
@@ -92,6 +93,7 @@ class Workspace:
         self.prefix = Path()
 
     def build(self) -> subprocess.CompletedProcess:
+        """``colcon build`` of the repository with every base (build, install, log) here."""
         env = dict(os.environ, COLCON_LOG_PATH=str(self.log_base))
         cmd = [sys.executable, "-m", "colcon", "--log-base", str(self.log_base), "build",
                "--base-paths", str(REPO), "--build-base", str(self.build_base),
@@ -199,6 +201,7 @@ def test_rpp_model_prints_h_e0(workspace: Workspace) -> None:
 
 
 def _stop(proc: subprocess.Popen) -> int:
+    """SIGINT (as Ctrl-C after ros2 run), SIGKILL after 10 s; the exit code."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
     try:
