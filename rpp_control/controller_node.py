@@ -16,6 +16,7 @@ own model may be wrong on purpose, report experiment 7).
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -34,6 +35,8 @@ from rpp_sim.model import RppModel
 from .laws import LAWS, ControlLaw, RobotState
 from .trajectory import REFERENCE_TYPES, JointReference, ReferenceGenerator, make_reference
 
+#: How long a state may wait for its contact wrench before the last known one is used (s, wall).
+WRENCH_WAIT_S = 0.05
 REFERENCE_KEYS = ("type", "q_initial", "q_final", "t_step", "offset", "amplitude", "omega", "times", "waypoints")
 
 
@@ -99,12 +102,14 @@ class ControllerNode(Node):
         self._wrenches: dict[int, np.ndarray] = {}
         self._topic_reference = JointReference(np.zeros(3), np.zeros(3), np.zeros(3))
         self.commands_sent = 0
-        self.command_pub = self.create_publisher(JointState, topics.EFFORT_COMMAND, topics.STREAM_QOS)
-        self.reference_pub = self.create_publisher(JointState, topics.CONTROLLER_REFERENCE, topics.STREAM_QOS)
-        self.error_pub = self.create_publisher(JointState, topics.CONTROLLER_ERROR, topics.STREAM_QOS)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_state, topics.STREAM_QOS)
-        self.create_subscription(WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench, topics.STREAM_QOS)
-        self.create_subscription(JointState, topics.REFERENCE_COMMAND, self._on_reference, topics.STREAM_QOS)
+        self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
+        self.reference_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_REFERENCE)
+        self.error_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ERROR)
+        topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state)
+        topics.stream_subscription(self, JointState, topics.REFERENCE_COMMAND, self._on_reference)
+        self._wrench_sub: Any = None
+        self._wrench_watchdog: Any = None
+        self._update_wrench_subscription(self.params.config.law)
 
     def _build(self, values: Mapping[str, Any]) -> ControllerConfig:
         if self.model is None:
@@ -115,7 +120,35 @@ class ControllerNode(Node):
     def _on_change(self, config: ControllerConfig, changed: set[str]) -> None:
         if "controller" in changed:
             self._seed_pending = True
+            self._update_wrench_subscription(config.law)
             self.get_logger().info(f"switched to controller '{config.law.name}'")
+
+    def _update_wrench_subscription(self, law: ControlLaw) -> None:
+        """Follow /rpp/contact_wrench only while the law reads h_e: each message costs an
+        executor turn, 1000 a second. A state waiting for a wrench that does not come
+        (the subscription was just created) is answered with the last known h_e after
+        WRENCH_WAIT_S, with a warning, so that a lockstep run never stalls."""
+        if law.needs_wrench and self._wrench_sub is None:
+            self._wrench_sub = topics.stream_subscription(self, WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench)
+            self._wrench_watchdog = self.create_timer(WRENCH_WAIT_S, self._answer_stalled_state)
+        elif not law.needs_wrench and self._wrench_sub is not None:
+            self.destroy_subscription(self._wrench_sub)
+            self.destroy_timer(self._wrench_watchdog)
+            self._wrench_sub = self._wrench_watchdog = None
+            self._wrenches.clear()
+        if not law.needs_wrench and self._pending is not None:
+            pending, self._pending = self._pending, None
+            self._control(*pending)
+
+    def _answer_stalled_state(self) -> None:
+        if self._pending is None or time.monotonic() - self._pending_since < WRENCH_WAIT_S:
+            return
+        pending, self._pending = self._pending, None
+        stamp = convert.time_ns(pending[0].header.stamp)
+        self._wrenches[stamp] = self._wrenches[max(self._wrenches)] if self._wrenches else np.zeros(3)
+        self.get_logger().warning(f"no {topics.CONTACT_WRENCH} for the state at t = {stamp * 1e-9:.3f} s: "
+                                  "using the last known h_e")
+        self._control(*pending)
 
     # --- inputs ----------------------------------------------------------------
     def _on_reference(self, msg: JointState) -> None:
@@ -145,6 +178,7 @@ class ControllerNode(Node):
             return
         if self.params.config.law.needs_wrench and convert.time_ns(msg.header.stamp) not in self._wrenches:
             self._pending = (msg, a["position"], a["velocity"])   # computed when its wrench arrives
+            self._pending_since = time.monotonic()
             return
         self._control(msg, a["position"], a["velocity"])
 

@@ -169,7 +169,6 @@ class LiveRun:
         self.procs: dict[str, subprocess.Popen] = {}
         self._clients: dict[tuple[str, str], Any] = {}
         self.probe = rclpy.create_node(f"rpp_harness_probe_{os.getpid()}", context=self.context)
-        self.probe.create_subscription(Clock, topics.CLOCK, self._on_clock, topics.STREAM_QOS)
         self.probe.create_subscription(String, topics.SIM_STATUS, self._on_status, topics.LATCHED_QOS)
         self.executor.add_node(self.probe)
         self.params_file = _params_file(scenario, duration, bag.with_suffix(".params.yaml"), processes, bag)
@@ -249,7 +248,13 @@ class LiveRun:
                 raise RunError(f"simulator failed: {self.status.get('reason', '')}")
 
     def spin_until_sim_time(self, t: float) -> None:
-        self.spin_until(lambda: self.sim_time >= t or self.finished)
+        """Spin until sim time reaches ``t`` (or the run ends). /clock is followed only
+        meanwhile: a reader of every step would load the loop it measures."""
+        clock = self.probe.create_subscription(Clock, topics.CLOCK, self._on_clock, topics.STREAM_QOS)
+        try:
+            self.spin_until(lambda: self.sim_time >= t or self.finished)
+        finally:
+            self.probe.destroy_subscription(clock)
 
     # --- acting on the graph (the services ros2 param set / ros2 service call use) ---
     def _call(self, srv_type: Any, name: str, request: Any, timeout: float = 10.0) -> Any:

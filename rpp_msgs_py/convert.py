@@ -38,11 +38,11 @@ def joint_state(names: Sequence[str], t: float, position: Array | None = None, v
     msg.header.frame_id = frame_id
     msg.name = list(names)
     if position is not None:
-        msg.position = [float(x) for x in position]
+        msg.position = np.asarray(position, dtype=float).tolist()
     if velocity is not None:
-        msg.velocity = [float(x) for x in velocity]
+        msg.velocity = np.asarray(velocity, dtype=float).tolist()
     if effort is not None:
-        msg.effort = [float(x) for x in effort]
+        msg.effort = np.asarray(effort, dtype=float).tolist()
     return msg
 
 

@@ -45,6 +45,8 @@ NODE_NAME = "rpp_recorder"
 #: Subscription queue depth: > 1 s of a 1 kHz topic, so a slow callback drops nothing.
 SUBSCRIPTION_DEPTH = 1000
 PERIOD_RANGE_S = (0.01, 60.0)
+#: How often the recorder process takes what its subscriptions have queued.
+POLL_PERIOD_S = 0.01
 CHUNK_SIZE_RANGE = (1024, 1 << 30)
 
 
@@ -234,16 +236,43 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
-        """log_time = DDS receive time (Unix epoch ns), held non-decreasing across
-        topics (item 21); publish_time = the sender's source timestamp (item 22)."""
-        received = info.get("received_timestamp") or time.time_ns()
+        """Write this message, then every message already queued on the same
+        subscription: one executor turn per batch rather than per message."""
         with self._lock:
             if self._bag.closed:
                 return
-            log_time = max(received, self._last_log_time_ns)
-            self._last_log_time_ns = log_time
-            published = info.get("source_timestamp") or log_time
-            self._bag.write(topic, data, log_time_ns=log_time, publish_time_ns=published)
+            self._write(topic, data, info)
+            self._take_queued(topic)
+
+    def take_all(self) -> int:
+        """Write every message queued on any subscription, without an executor turn
+        per message (the polling loop of :func:`main`); returns how many."""
+        with self._lock:
+            if self._bag.closed:
+                return 0
+            return sum(self._take_queued(topic) for topic in list(self._subscriptions_by_topic))
+
+    def _take_queued(self, topic: str) -> int:
+        """Take and write what is queued on ``topic``'s subscription. The caller holds the lock."""
+        sub, taken = self._subscriptions_by_topic[topic], 0
+        while taken < SUBSCRIPTION_DEPTH:
+            with sub.handle:
+                message = sub.handle.take_message(sub.msg_type, sub.raw)
+            if message is None:
+                break
+            self._write(topic, *message)
+            taken += 1
+        return taken
+
+    def _write(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        """log_time = DDS receive time (Unix epoch ns), held non-decreasing across
+        topics (item 21); publish_time = the sender's source timestamp (item 22).
+        The caller holds the lock."""
+        received = info.get("received_timestamp") or time.time_ns()
+        log_time = max(received, self._last_log_time_ns)
+        self._last_log_time_ns = log_time
+        published = info.get("source_timestamp") or log_time
+        self._bag.write(topic, data, log_time_ns=log_time, publish_time_ns=published)
 
     def _flush(self) -> None:
         """Hand the open chunk to the OS even when no new message closes it."""
@@ -258,6 +287,7 @@ def drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: 
     idle = 0
     while idle < idle_spins:
         before = sum(recorder.message_counts().values())
+        recorder.take_all()
         executor.spin_once(timeout_sec=0.01)
         idle = idle + 1 if sum(recorder.message_counts().values()) == before else 0
 
@@ -276,8 +306,13 @@ def main(args: list[str] | None = None) -> None:
     executor = SingleThreadedExecutor()
     executor.add_node(recorder)
     try:
+        # Poll rather than wake per message: every POLL_PERIOD_S take what is queued
+        # (depth 1000 holds far more), then serve timers and services once. At 1 kHz
+        # this costs the recorder ~100 executor turns a second instead of thousands.
         while not stop.is_set():
-            executor.spin_once(timeout_sec=0.1)
+            recorder.take_all()
+            executor.spin_once(timeout_sec=0.0)
+            stop.wait(POLL_PERIOD_S)
         drain(executor, recorder)
     except ExternalShutdownException:
         pass

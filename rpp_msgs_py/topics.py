@@ -7,6 +7,9 @@ description is latched (transient local), as robot_state_publisher does.
 
 from __future__ import annotations
 
+from typing import Any, Callable
+
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 JOINT_STATES = "/joint_states"
@@ -29,3 +32,18 @@ STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+
+def stream_publisher(node: Any, msg_type: type, topic: str) -> Any:
+    """A publisher of a 1 kHz stream (STREAM_QOS) without QoS event handlers: rclpy's
+    defaults (warnings on incompatible QoS) add a wait-set entry each, paid on every
+    executor turn; the streams' QoS is fixed here, so there is nothing to warn about."""
+    return node.create_publisher(msg_type, topic, STREAM_QOS,
+                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
+def stream_subscription(node: Any, msg_type: type, topic: str, callback: Callable[[Any], None]) -> Any:
+    """A subscription to a 1 kHz stream; see :func:`stream_publisher`."""
+    return node.create_subscription(msg_type, topic, callback, STREAM_QOS,
+                                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))

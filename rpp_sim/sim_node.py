@@ -30,7 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -107,15 +107,14 @@ class SimNode(Node):
         v = self.params.values
         self.mode, self.duration_steps = v["mode"], self._duration_steps()
 
-        self.state_pub = self.create_publisher(JointState, topics.JOINT_STATES, topics.STREAM_QOS)
-        self.wrench_pub = self.create_publisher(WrenchStamped, topics.CONTACT_WRENCH, topics.STREAM_QOS)
-        self.pose_pub = self.create_publisher(PoseStamped, topics.EE_POSE, topics.STREAM_QOS)
-        self.clock_pub = self.create_publisher(Clock, topics.CLOCK, topics.STREAM_QOS)
+        self.state_pub = topics.stream_publisher(self, JointState, topics.JOINT_STATES)
+        self.wrench_pub = topics.stream_publisher(self, WrenchStamped, topics.CONTACT_WRENCH)
+        self.pose_pub = topics.stream_publisher(self, PoseStamped, topics.EE_POSE)
+        self.clock_pub = topics.stream_publisher(self, Clock, topics.CLOCK)
         self.status_pub = self.create_publisher(String, topics.SIM_STATUS, topics.LATCHED_QOS)
         self.create_publisher(String, topics.ROBOT_DESCRIPTION, topics.LATCHED_QOS).publish(
             String(data=self.model.urdf))
-        self.command_sub = self.create_subscription(JointState, topics.EFFORT_COMMAND, self._on_command,
-                                                    topics.STREAM_QOS)
+        self.command_sub = topics.stream_subscription(self, JointState, topics.EFFORT_COMMAND, self._on_command)
         self.create_service(Trigger, "~/pause", self._srv_pause)
         self.create_service(Trigger, "~/resume", self._srv_resume)
         self.create_service(Trigger, "~/reset", self._srv_reset)
@@ -158,13 +157,13 @@ class SimNode(Node):
     # --- publishing ----------------------------------------------------------
     def _publish_state(self, tau_applied: np.ndarray) -> None:
         sim, t = self.sim, self.sim.t
-        h_e = sim.contact_wrench()
-        self.clock_pub.publish(Clock(clock=convert.time_msg(t)))
-        self.wrench_pub.publish(convert.wrench(t, h_e, topics.FRAME0))
-        self.pose_pub.publish(convert.pose(t, self.model.fk(sim.q, "0"), topics.FRAME0))
-        # Joint states last: a controller that needs h_e finds the wrench of this step already there.
+        # Joint states first: they are what the controller answers, on the critical path of
+        # lockstep. A controller that needs h_e holds the state until its wrench arrives.
         self.state_pub.publish(convert.joint_state(self.model.joint_names, t, sim.q, sim.qdot, tau_applied))
         self._published_wall = time.monotonic()
+        self.wrench_pub.publish(convert.wrench(t, sim.contact_wrench(), topics.FRAME0))
+        self.pose_pub.publish(convert.pose(t, self.model.fk(sim.q, "0"), topics.FRAME0))
+        self.clock_pub.publish(Clock(clock=convert.time_msg(t)))
 
     def _publish_status(self) -> None:
         self.status_pub.publish(String(data=json.dumps({
@@ -316,10 +315,12 @@ class SimNode(Node):
 def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     node = SimNode()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     code = 0
     try:
         while rclpy.ok():
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
             if node.finished and node.params.values["exit_on_done"]:
                 code = 0 if node.status == "done" else 1
                 node.wait_for_readers()
@@ -327,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown(timeout_sec=0)
         node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -8,7 +8,7 @@ import pytest
 from scipy.optimize import fsolve
 
 from rpp_control.controller_node import controller_config
-from rpp_control.laws import LAWS, RobotState
+from rpp_control.laws import LAWS, JointPDGravity, RobotState
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics
 from rpp_msgs_py.bag import read_bag
@@ -158,3 +158,28 @@ def test_controller_with_a_wrong_model_file_fails_at_start(rpp_harness, tmp_path
     scenario = Scenario.load("exp1_joint_pd_step").with_overrides([f"rpp_controller.robot_parameters_file={bad}"])
     with pytest.raises(ValueError, match="unknown keys"):
         rpp_harness.run(scenario, duration=0.1)
+
+
+class _WrenchEcho(JointPDGravity):
+    """A test law that reads h_e: joint PD, reporting the h_e it was given as its error."""
+
+    name = "test_wrench_echo"
+    needs_wrench = True
+
+    def compute(self, model, state, ref, gains, options, internal):
+        out = super().compute(model, state, ref, gains, options, internal)
+        return out.__class__(out.tau, state.h_e.copy(), out.error_dot)
+
+
+def test_a_law_that_needs_h_e_gets_the_wrench_of_the_same_step(rpp_harness, monkeypatch):
+    monkeypatch.setitem(LAWS, _WrenchEcho.name, _WrenchEcho())
+    scenario = Scenario.load("exp1_joint_pd_step").with_overrides([
+        "rpp_controller.controller=test_wrench_echo", "rpp_controller.test_wrench_echo.kp=[400,380,250]",
+        "rpp_controller.test_wrench_echo.kd=[30,40,15]", "rpp_sim.wall.enabled=true", "rpp_sim.wall.x_wall=0.6",
+        "rpp_sim.wall.stiffness=200.0"])
+    result = rpp_harness.run(scenario, duration=1.0)
+    wrench, seen = result.signals["contact_wrench"], result.signals["controller_error"]
+    assert np.array_equal(wrench["t"], seen["t"]) and len(seen["t"]) == 1000
+    assert np.array_equal(wrench["force"], seen["position"])       # each law call saw its own step's h_e
+    # q_d = (0.3, -0.1, 0.1) puts the end effector at x0 = 0.65 * cos(0.3) = 0.621, beyond the wall
+    assert wrench["force"][-1, 0] > 1.0 and wrench["force"][0, 0] == 0.0
