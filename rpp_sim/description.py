@@ -33,19 +33,17 @@ CONFIG_DIR = Path(os.environ.get("RPP_CONFIG_DIR", Path(__file__).resolve().pare
 
 
 def config_dir() -> Path:
-    """Where the robot descriptions and scenarios live: the source tree's ``config/``,
-    else the ament share directory of an installed package."""
-    if CONFIG_DIR.is_dir():
+    """Where the robot descriptions and scenarios live: the source tree's ``config/``
+    (or ``$RPP_CONFIG_DIR``); else the installed share directory, found through the
+    ament index (colcon, ``ros2 run``) or under ``sys.prefix`` (pip into a venv)."""
+    if (CONFIG_DIR / "robot.yaml").is_file():
         return CONFIG_DIR
-    installed = Path(sys.prefix) / "share" / "rpp_control" / "config"   # pip install into a venv
-    if installed.is_dir():
-        return installed
     try:
         from ament_index_python.packages import get_package_share_directory
 
         return Path(get_package_share_directory("rpp_control")) / "config"
-    except Exception:  # noqa: BLE001 - any failure means "not installed with ament"
-        return CONFIG_DIR
+    except Exception:  # noqa: BLE001 - not found through the index: try the venv's share/
+        return Path(sys.prefix) / "share" / "rpp_control" / "config"
 
 
 def _vec3(values: object, name: str) -> tuple[float, float, float]:

@@ -183,3 +183,53 @@ def test_a_law_that_needs_h_e_gets_the_wrench_of_the_same_step(rpp_harness, monk
     assert np.array_equal(wrench["force"], seen["position"])       # each law call saw its own step's h_e
     # q_d = (0.3, -0.1, 0.1) puts the end effector at x0 = 0.65 * cos(0.3) = 0.621, beyond the wall
     assert wrench["force"][-1, 0] > 1.0 and wrench["force"][0, 0] == 0.0
+
+
+def test_a_run_bag_passes_the_mcap_checklist(rpp_harness):
+    """The bag of a real run (nodes as processes, stopped by SIGINT) against every
+    applicable item of mcap.md, with the QoS each publisher of the graph really offers."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_bag import TopicSpec, check_bag
+
+    result = rpp_harness.run(Scenario.load("exp1_joint_pd_step"), duration=0.5, processes=True)
+    stream = {"reliability": "reliable", "durability": "volatile"}
+    latched = {"reliability": "reliable", "durability": "transient_local"}
+    expected = {
+        topics.JOINT_STATES: TopicSpec("sensor_msgs/msg/JointState", **stream),
+        topics.EFFORT_COMMAND: TopicSpec("sensor_msgs/msg/JointState", **stream),
+        topics.CONTROLLER_REFERENCE: TopicSpec("sensor_msgs/msg/JointState", **stream),
+        topics.CONTROLLER_ERROR: TopicSpec("sensor_msgs/msg/JointState", **stream),
+        topics.CONTACT_WRENCH: TopicSpec("geometry_msgs/msg/WrenchStamped", **stream),
+        topics.EE_POSE: TopicSpec("geometry_msgs/msg/PoseStamped", **stream),
+        topics.CLOCK: TopicSpec("rosgraph_msgs/msg/Clock", **stream),
+        topics.ROBOT_DESCRIPTION: TopicSpec("std_msgs/msg/String", **latched),
+        topics.SIM_STATUS: TopicSpec("std_msgs/msg/String", **latched),
+        topics.PARAMETER_EVENTS: TopicSpec("rcl_interfaces/msg/ParameterEvent"),
+        topics.ROSOUT: TopicSpec("rcl_interfaces/msg/Log"),
+    }
+    contents = check_bag(result.bag, expected)
+    assert contents is not None
+    counts = {t: len(v) for t, v in read_bag(result.bag).items()}
+    assert counts[topics.JOINT_STATES] == counts[topics.CONTACT_WRENCH] == counts[topics.CLOCK] == 500
+
+
+def test_references_from_the_topic(rpp_harness):
+    """reference.type: topic follows /rpp/reference_command (position, velocity, acceleration)."""
+    from sensor_msgs.msg import JointState
+
+    from rpp_msgs_py import convert
+
+    scenario = Scenario.load("exp1_joint_pd_step").with_overrides(["rpp_controller.reference.type=topic"])
+    target = [0.2, -0.05, 0.05]
+    with rpp_harness.start(scenario, duration=3.0) as live:
+        pub = live.probe.create_publisher(JointState, topics.REFERENCE_COMMAND, topics.STREAM_QOS)
+        live.spin_until_sim_time(0.5)
+        pub.publish(convert.joint_state(("theta1", "d2", "d3"), 0.0, target))
+        pub.publish(convert.joint_state(("a", "b", "c"), 0.0, [9.0, 9.0, 9.0]))   # dropped: wrong names
+        result = live.finish()
+    assert np.allclose(result.q_d[0], 0.0)                      # before any reference: hold q = 0
+    assert np.allclose(result.q_d[-1], target)
+    assert np.allclose(result.q[-1], target, atol=1e-3)
