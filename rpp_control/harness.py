@@ -120,22 +120,28 @@ class RunResult:
         }
 
 
+#: The JointState topics of a run and their keys in :attr:`RunResult.signals`.
+JOINT_SIGNALS = {topics.JOINT_STATES: "joint_states", topics.EFFORT_COMMAND: "effort_command",
+                 topics.CONTROLLER_REFERENCE: "controller_reference", topics.CONTROLLER_ERROR: "controller_error"}
+
+
+def _stamps(messages: list) -> np.ndarray:
+    return np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages])
+
+
 def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
-    """The numeric topics of a run's bag as arrays: for JointState topics t, position,
-    velocity, effort; for the wrench t and force (N x 3)."""
+    """The numeric topics of a run's bag as arrays: for the JointState topics t (sim
+    time of the header stamp), position, velocity, effort (N x 3); for the contact
+    wrench t and force (N x 3)."""
     messages = read_bag(bag)
     out: dict[str, dict[str, np.ndarray]] = {}
-    for topic in (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR):
+    for topic, key in JOINT_SIGNALS.items():
         rows = [m for _, m in messages.get(topic, [])]
-        key = topic.rsplit("/", 2)[-2] + "_" + topic.rsplit("/", 1)[-1] if topic.startswith("/rpp/controller") \
-            else topic.rsplit("/", 1)[-1]
-        out[key] = {
-            "t": np.array([r.header.stamp.sec + 1e-9 * r.header.stamp.nanosec for r in rows]),
-            **{f: np.array([list(getattr(r, f)) for r in rows], dtype=float) for f in ("position", "velocity", "effort")},
-        }
+        out[key] = {"t": _stamps(rows), **{f: np.array([list(getattr(r, f)) for r in rows], dtype=float)
+                                             for f in ("position", "velocity", "effort")}}
     wrenches = [m for _, m in messages.get(topics.CONTACT_WRENCH, [])]
     out["contact_wrench"] = {
-        "t": np.array([r.header.stamp.sec + 1e-9 * r.header.stamp.nanosec for r in wrenches]),
+        "t": _stamps(wrenches),
         "force": np.array([[r.wrench.force.x, r.wrench.force.y, r.wrench.force.z] for r in wrenches]).reshape(-1, 3),
     }
     return out

@@ -145,9 +145,7 @@ class SimNode(Node):
     def _apply(self, config: SimConfig, changed: set[str]) -> None:
         if self.sim is None:
             return
-        q, qdot, steps = self.sim.q, self.sim.qdot, self.sim.step_count
-        self.sim.config = config      # q0/qdot0 take effect at the next reset
-        self.sim.q, self.sim.qdot, self.sim.step_count = q, qdot, steps
+        self.sim.configure(config)      # q0/qdot0 take effect at the next reset
         self.duration_steps = self._duration_steps()
 
     def _duration_steps(self) -> int:

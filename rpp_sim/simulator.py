@@ -92,7 +92,8 @@ class SimConfig:
 class Simulation:
     """The arm's state and its fixed-step integrator (semi-implicit Euler: velocity
     first, then position with the new velocity - stable for the stiff PD gains and
-    walls of the report at 1 ms)."""
+    walls of the report at 1 ms). The state (``q``, ``qdot``, ``t``) changes only through
+    :meth:`step` and :meth:`reset`."""
 
     def __init__(self, model: RppModel, config: SimConfig | None = None) -> None:
         self.model = model
@@ -105,6 +106,7 @@ class Simulation:
         self.qdot = np.array(self.config.qdot0, dtype=float)
         self.step_count = 0
         self._rng = np.random.default_rng(self.config.disturbance.seed)
+        self._h_e: Array | None = None     # h_e of the current state, computed once
 
     @property
     def t(self) -> float:
@@ -113,13 +115,20 @@ class Simulation:
 
     def reconfigure(self, **changes: object) -> None:
         """Replace config fields (validated first; on error nothing changes)."""
-        self.config = replace(self.config, **changes).validate(self.model)
+        self.configure(replace(self.config, **changes))
+
+    def configure(self, config: SimConfig) -> None:
+        """Use ``config`` from the next step on, keeping the state (q0/qdot0 act at reset)."""
+        self.config = config.validate(self.model)
+        self._h_e = None
 
     def contact_wrench(self) -> Array:
-        """h_e in frame 0 at the current state."""
-        x = self.model.ee_position(self.q)
-        xdot = self.model.ee_velocity(self.q, self.qdot)
-        return self.config.wall.force(x, xdot)
+        """h_e in frame 0 at the current state (a copy)."""
+        if self._h_e is None:
+            x = self.model.ee_position(self.q)
+            xdot = self.model.ee_velocity(self.q, self.qdot)
+            self._h_e = self.config.wall.force(x, xdot)
+        return self._h_e.copy()
 
     def actuator_torque(self, tau_command: Array) -> Array:
         """The torque the actuators apply: command + disturbance, saturated per joint."""
@@ -151,4 +160,5 @@ class Simulation:
             self.q = np.clip(self.q, self.model.q_min, self.model.q_max)
             self.qdot = np.where((low & (self.qdot < 0)) | (high & (self.qdot > 0)), 0.0, self.qdot)
         self.step_count += 1
+        self._h_e = None
         return tau
