@@ -8,8 +8,9 @@ environment from the install's own ``local_setup.sh`` (so ``PYTHONPATH`` puts th
 installed copy first while the venv's packages stay importable), finds the package
 prefix through ``AMENT_PREFIX_PATH`` with ament_index_python as ros2run does, and
 starts the installed executables: ``rpp model`` prints the report's H_e^0, and
-``rpp_sim`` + ``rpp_controller`` run a lockstep run of a given duration in a leased,
-localhost-only ROS domain, the simulator exiting 0 after the expected number of steps.
+``rpp_sim`` + ``rpp_controller`` + ``rpp_recorder`` run a lockstep run of a given duration in
+a leased, localhost-only ROS domain, the simulator exiting 0 after the expected number of steps
+and the bag holding every state.
 """
 
 from __future__ import annotations
@@ -211,10 +212,11 @@ def _stop(proc: subprocess.Popen) -> int:
         return proc.wait()
 
 
-def test_installed_sim_and_controller_run_lockstep(workspace: Workspace) -> None:
-    """``rpp_sim`` with ``-p duration`` and ``-p exit_on_done:=true`` and ``rpp_controller``,
-    started from ``lib/rpp_control`` in a leased localhost-only domain: the simulator
-    reports "done" after duration/dt steps with no dropped command and exits 0."""
+def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
+    """``rpp_sim`` (``-p duration``, ``-p exit_on_done:=true``), ``rpp_controller`` and
+    ``rpp_recorder``, started from ``lib/rpp_control`` in a leased localhost-only domain:
+    the simulator reports "done" after duration/dt steps with no dropped command and exits
+    0, and the recorder's bag holds every state."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
@@ -233,9 +235,14 @@ def test_installed_sim_and_controller_run_lockstep(workspace: Workspace) -> None
                                  topics.LATCHED_QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
+        bag = workspace.root / "installed_run.mcap"
+        recorder = subprocess.Popen([str(executable(workspace.prefix, "rpp_recorder")), "--ros-args",
+                                     "-p", f"output:={bag}", "-p", f"topics:=[{topics.JOINT_STATES}]"],
+                                    env=env, cwd=workspace.root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                    text=True)
         sim = subprocess.Popen([str(executable(workspace.prefix, "rpp_sim")), "--ros-args",
                                 "-p", f"duration:={RUN_DURATION_S}", "-p", "exit_on_done:=true",
-                                "-p", "command_timeout:=60.0"],
+                                "-p", "command_timeout:=60.0", "-p", "min_subscribers:=2"],
                                env=env, cwd=workspace.root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         controller = subprocess.Popen([str(executable(workspace.prefix, "rpp_controller"))], env=env,
                                       cwd=workspace.root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -250,6 +257,7 @@ def test_installed_sim_and_controller_run_lockstep(workspace: Workspace) -> None
             if sim.poll() is None:
                 _stop(sim)
             controller_code = _stop(controller)
+            recorder_code = _stop(recorder)
             executor.shutdown(timeout_sec=0)
             node.destroy_node()
             context.try_shutdown()
@@ -261,6 +269,9 @@ def test_installed_sim_and_controller_run_lockstep(workspace: Workspace) -> None
     assert final["steps"] == expected_steps
     assert final["t"] == pytest.approx(expected_steps * RUN_DT_S, abs=1e-9)
     assert final["dropped_commands"] == 0
+    assert recorder_code == 0
+    from rpp_msgs_py.bag import read_bag
+    assert len(read_bag(bag)[topics.JOINT_STATES]) == expected_steps   # the installed recorder missed nothing
     assert f"run done after {expected_steps} steps" in sim_log
     assert sim_code == 0, sim_log[-3000:]
     assert controller_code == 0, controller_log[-3000:]
