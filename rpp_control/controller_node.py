@@ -99,7 +99,8 @@ class ControllerNode(Node):
         self.law_state: Any = None
         self._seed_pending = True            # seed the law's state from the next measurement
         self._pending: tuple[JointState, np.ndarray, np.ndarray] | None = None  # awaiting its wrench
-        self._wrenches: dict[int, np.ndarray] = {}
+        self._wrenches: dict[int, np.ndarray] = {}   # h_e by the stamp of its state
+        self._last_stamp = -1
         self._topic_reference = JointReference(np.zeros(3), np.zeros(3), np.zeros(3))
         self.commands_sent = 0
         self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
@@ -176,7 +177,11 @@ class ControllerNode(Node):
         except convert.MessageError as exc:
             self.get_logger().warning(f"ignored joint state: {exc}", throttle_duration_sec=1.0)
             return
-        if self.params.config.law.needs_wrench and convert.time_ns(msg.header.stamp) not in self._wrenches:
+        stamp = convert.time_ns(msg.header.stamp)
+        if stamp < self._last_stamp:   # the simulator was reset: wrenches "from the future" are stale
+            self._wrenches = {k: v for k, v in self._wrenches.items() if k <= stamp}
+        self._last_stamp = stamp
+        if self.params.config.law.needs_wrench and stamp not in self._wrenches:
             self._pending = (msg, a["position"], a["velocity"])   # computed when its wrench arrives
             self._pending_since = time.monotonic()
             return

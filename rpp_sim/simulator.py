@@ -9,7 +9,7 @@ in :mod:`rpp_sim.sim_node` only converts messages and calls :meth:`Simulation.st
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -112,10 +112,6 @@ class Simulation:
     def t(self) -> float:
         """Sim time (s), exact multiples of dt (no accumulated rounding)."""
         return self.step_count * self.config.dt
-
-    def reconfigure(self, **changes: object) -> None:
-        """Replace config fields (validated first; on error nothing changes)."""
-        self.configure(replace(self.config, **changes))
 
     def configure(self, config: SimConfig) -> None:
         """Use ``config`` from the next step on, keeping the state (q0/qdot0 act at reset)."""
