@@ -10,7 +10,7 @@ node's ``reference.*`` parameters are checked.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Protocol
+from typing import Any, Mapping, Protocol
 
 import numpy as np
 
@@ -106,7 +106,7 @@ class PolynomialThroughWaypoints:
 REFERENCE_TYPES = ("step", "sinusoid", "square", "cubic", "quintic", "topic")
 
 
-def _vector(cfg: Mapping[str, object], key: str, n: int, default: float | None = None) -> Array:
+def _vector(cfg: Mapping[str, Any], key: str, n: int, default: float | None = None) -> Array:
     value = cfg.get(key)
     if value is None or (hasattr(value, "__len__") and len(value) == 0):  # type: ignore[arg-type]
         if default is None:
@@ -122,7 +122,7 @@ def _vector(cfg: Mapping[str, object], key: str, n: int, default: float | None =
     return arr
 
 
-def make_reference(cfg: Mapping[str, object], n: int,
+def make_reference(cfg: Mapping[str, Any], n: int,
                    q_min: Array | None = None, q_max: Array | None = None) -> ReferenceGenerator | None:
     """Build the generator described by ``cfg`` (the ``reference.*`` parameters without
     their prefix) for ``n`` joints; ``None`` for ``type: topic`` (references arrive on a

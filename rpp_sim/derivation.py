@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -79,7 +80,7 @@ def dh_fk(params: RppParameters, q: Array) -> DhFk:
     for h in transforms[1:]:
         H_0i.append(H_0i[-1] @ h)
     H_b0 = transforms[0]
-    return DhFk(H_b0=H_b0, H_0i=tuple(H_0i), H_e0=H_0i[3], H_eb=H_b0 @ H_0i[3])
+    return DhFk(H_b0=H_b0, H_0i=(H_0i[0], H_0i[1], H_0i[2], H_0i[3]), H_e0=H_0i[3], H_eb=H_b0 @ H_0i[3])
 
 
 def report_H_eb(params: RppParameters, q: Array) -> Array:
@@ -218,7 +219,7 @@ def inertia(params: RppParameters, q: Array) -> Array:
     return B
 
 
-def complex_step(f: Callable[[Array], Array], q: Array) -> Array:
+def complex_step(f: Callable[[Array], Any], q: Array) -> Array:
     """[df/dq_k]_k by complex step: exact to rounding for f analytic in q."""
     q = np.asarray(q, dtype=float)
     columns = []

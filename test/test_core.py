@@ -144,3 +144,15 @@ def test_simulation_refuses_a_malformed_torque(tau):
 def test_bad_sim_configs_are_rejected(config, message):
     with pytest.raises(ValueError, match=message):
         Simulation(RppModel(), config)
+
+
+def test_the_core_type_checks():
+    """mypy over the rclpy-free core (style: types on public functions, checked)."""
+    core = ["rpp_sim/description.py", "rpp_sim/model.py", "rpp_sim/simulator.py", "rpp_sim/derivation.py",
+            "rpp_control/laws.py", "rpp_control/trajectory.py", "rpp_control/scenario.py"]
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-m", "mypy", "--ignore-missing-imports", "--no-error-summary", *core],
+                         capture_output=True, text=True, cwd=root, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
