@@ -237,9 +237,10 @@ class LiveRun:
 
     def _check_alive(self) -> None:
         for name, proc in self.procs.items():
-            if proc.poll() is not None and not (name == "rpp_sim" and proc.returncode == 0):
-                if name == "rpp_sim" and self.finished:
-                    continue
+            if proc.poll() is None:
+                continue
+            sim_ended_the_run = name == "rpp_sim" and (proc.returncode == 0 or self.finished)
+            if not sim_ended_the_run:
                 raise RunError(f"node {name} exited with code {proc.returncode}:\n{proc.stdout.read()[-3000:]}")
         if time.monotonic() - self._started > self.timeout:
             raise RunError(f"run of '{self.scenario.name}' did not finish within {self.timeout:.0f} s wall time "

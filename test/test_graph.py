@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import fsolve
 
-from rpp_control.controller_node import controller_config
+from rpp_control.controller_node import controller_config, parameter_specs
 from rpp_control.laws import LAWS, JointPDGravity, RobotState
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics
@@ -78,7 +78,6 @@ def test_live_switch_is_bumpless_and_uses_the_new_law(rpp_harness):
         result = live.finish()
     cmd, js = result.signals["effort_command"], result.signals["joint_states"]
     assert len(cmd["t"]) == len(js["t"]) == 3000
-    from rpp_control.controller_node import parameter_specs
     values = {s.name: s.default for s in parameter_specs()}
     values.update(scenario.node_parameters("rpp_controller"))
     model = RppModel()

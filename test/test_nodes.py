@@ -79,20 +79,35 @@ def test_lockstep_without_a_controller_stops_with_an_error_naming_the_topic(ros_
     sim.destroy_node()
 
 
-def test_realtime_without_commands_applies_the_brake_never_a_stale_torque(ros_context):
+def test_realtime_holds_a_fresh_command_then_brakes_never_a_stale_torque(ros_context):
+    """Real time: one command (5 N m on theta1) is applied while fresh; once it is older
+    than command_timeout every step applies the brake, -brake_damping * qdot."""
     context, _ = ros_context
     sim = SimNode(context=context, parameter_overrides=[
-        Parameter("mode", value="realtime"), Parameter("min_subscribers", value=0),
+        Parameter("mode", value="realtime"), Parameter("min_subscribers", value=1),
         Parameter("command_timeout", value=0.05), Parameter("brake_damping", value=2.0)])
+    peer = Node("one_shot_controller", context=context)
+    pub = peer.create_publisher(JointState, topics.EFFORT_COMMAND, topics.STREAM_QOS)
+    states: list[JointState] = []
+    peer.create_subscription(JointState, topics.JOINT_STATES, states.append, topics.STREAM_QOS)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(sim)
-    _spin(executor, lambda: sim.sim.step_count >= 200)
-    # theta1 sags under gravity, held back by the brake only: torque = -2 qdot, finite, small
-    assert sim.sim.q[0] < -1e-3 and sim.status == "running"
-    tau = sim._safe_torque()
-    assert np.allclose(tau, -2.0 * sim.sim.qdot)
+    executor.add_node(peer)
+    _spin(executor, lambda: len(states) >= 5)
+    pub.publish(convert.joint_state(sim.model.joint_names, 0.0, effort=[5.0, 0.0, 0.0]))
+    _spin(executor, lambda: len(states) >= 400)
     executor.shutdown(timeout_sec=0)
     sim.destroy_node()
+    peer.destroy_node()
+    effort = np.array([s.effort for s in states])
+    qdot = np.array([s.velocity for s in states])
+    held = np.flatnonzero(np.all(effort == [5.0, 0.0, 0.0], axis=1))
+    assert held.size > 0                                   # the command was applied while fresh
+    last_held = held[-1]
+    assert np.all(np.diff(held) == 1)                      # one contiguous stretch, then never again
+    after = np.arange(last_held + 1, len(states))
+    assert after.size > 100
+    assert np.allclose(effort[after], -2.0 * qdot[after - 1], atol=1e-12)   # the brake, on the previous state
 
 
 def test_pause_resume_and_reset_services(rpp_harness):
