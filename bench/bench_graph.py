@@ -62,12 +62,12 @@ STALL_TIMEOUT_S = 15.0
 PING_PONG_RUNS = 3
 LOCKSTEP_RUNS = 2
 VARIANT_RUNS = 2
-#: How the pinger spins (the echo side always uses rclpy.spin, as rpp_controller does):
-#: ``executor``: a SingleThreadedExecutor with the node added once; ``spin_once``:
-#: rclpy.spin_once(node) per turn, which adds and removes the node each time (rpp_sim's main).
-#: (rclpy.experimental.EventsExecutor, rclpy 7.1.6 here, stalled at 0 round trips and
-#: busy-looped ignoring SIGINT, so it is not offered.)
-STYLES = ("executor", "spin_once")
+#: How both sides spin: ``executor``: rclpy's SingleThreadedExecutor with the node added
+#: once (the pinger) and rclpy.spin (the echo): plain rclpy, the baseline (a);
+#: ``stream``: :class:`rpp_msgs_py.executor.StreamExecutor` on both sides, as rpp_sim and
+#: rpp_controller spin. (rclpy.experimental.EventsExecutor, rclpy 7.1.6 here, delivers
+#: nothing when spun with spin() and ignores SIGINT, so it is not offered.)
+STYLES = ("executor", "stream")
 #: What a round trip carries: ``bare``: one JointState each way; ``lockstep``: the lockstep
 #: loop's messages: Clock, WrenchStamped, PoseStamped then the JointState out, the answer
 #: then two more JointStates back, the wrench also subscribed by the echo side.
@@ -83,13 +83,16 @@ def _stamp(k: int) -> Any:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _spin_forever(node: Any) -> int:
-    """rclpy.spin(node) until SIGINT, then clean up as the project's nodes do."""
+def _spin_forever(node: Any, style: str) -> int:
+    """rclpy.spin(node) (on a StreamExecutor for the ``stream`` style) until SIGINT, then
+    clean up as the project's nodes do."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from rpp_msgs_py.executor import StreamExecutor
+
     try:
-        rclpy.spin(node)
+        rclpy.spin(node, executor=StreamExecutor() if style == "stream" else None)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -98,7 +101,7 @@ def _spin_forever(node: Any) -> int:
     return 0
 
 
-def role_echo(shape: str) -> int:
+def role_echo(style: str, shape: str) -> int:
     """Answer every ping with a JointState carrying effort only, stamped like the ping
     (what rpp_controller sends back), until SIGINT. ``lockstep`` shape: also subscribe to
     the wrench and publish two more JointStates after the answer, as rpp_controller does."""
@@ -129,7 +132,7 @@ def role_echo(shape: str) -> int:
     if shape == "lockstep":
         node.create_subscription(WrenchStamped, "/bench/wrench",
                                  lambda m: wrenches.__setitem__(m.header.stamp.nanosec, m), STREAM_QOS)
-    return _spin_forever(node)
+    return _spin_forever(node, style)
 
 
 def role_ping(style: str, shape: str, round_trips: int, min_readers: int) -> int:
@@ -142,6 +145,7 @@ def role_ping(style: str, shape: str, round_trips: int, min_readers: int) -> int
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
+    from rpp_msgs_py.executor import StreamExecutor
     from rpp_msgs_py.topics import STREAM_QOS
 
     rclpy.init()
@@ -183,15 +187,11 @@ def role_ping(style: str, shape: str, round_trips: int, min_readers: int) -> int
         send(k)
 
     sub = node.create_subscription(JointState, PONG_TOPIC, on_pong, STREAM_QOS)
-    executor = SingleThreadedExecutor(context=node.context)
-    if style == "spin_once":
-        def spin() -> None:
-            rclpy.spin_once(node, executor=executor, timeout_sec=0.1)
-    else:
-        executor.add_node(node)
+    executor = (StreamExecutor if style == "stream" else SingleThreadedExecutor)(context=node.context)
+    executor.add_node(node)
 
-        def spin() -> None:
-            executor.spin_once(timeout_sec=0.1)
+    def spin() -> None:
+        executor.spin_once(timeout_sec=0.1)
     result: dict[str, Any] = {"style": style, "shape": shape}
     deadline = time.monotonic() + 30.0
     while pub.get_subscription_count() < min_readers or sub.get_publisher_count() < 1:
@@ -238,7 +238,7 @@ def ping_pong(round_trips: int, style: str = "executor", shape: str = "bare", wi
     me = str(Path(__file__).resolve())
     with DomainLease() as domain_id, tempfile.TemporaryDirectory(prefix="rpp_bench_") as tmp:
         env = localhost_env(domain_id)
-        procs = [subprocess.Popen([sys.executable, me, "--role", "echo", "--shape", shape], env=env,
+        procs = [subprocess.Popen([sys.executable, me, "--role", "echo", "--style", style, "--shape", shape], env=env,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
         if with_recorder:
             recorded = [PING_TOPIC, PONG_TOPIC, "/bench/clock", "/bench/wrench", "/bench/pose", "/bench/extra_0",
@@ -417,14 +417,15 @@ def _cost_us(f: Callable[[], object], target_s: float = 0.05) -> float:
 def profile_costs() -> list[tuple[str, str, float]]:
     """(process, piece of work, microseconds per step) of the simulator's and the
     controller's work, timed in this process: the core calls, message building,
-    serialization, publishing (to a topic without readers: serialization + the rmw
-    write, no delivery), the real nodes' callbacks and an idle executor turn."""
+    (de)serialization, publishing (to a topic without readers: the rmw write, no
+    delivery), the real nodes' callbacks and executor turns."""
     import rclpy
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
 
     from rpp_control.laws import RobotState
-    from rpp_msgs_py import convert, topics
+    from rpp_msgs_py import cdr, convert, topics
 
     core = _core()
     sim, sim_model, model, cfg = core["sim"], core["sim_model"], core["ctrl_model"], core["config"]
@@ -433,39 +434,35 @@ def profile_costs() -> list[tuple[str, str, float]]:
         sim.step(np.array([5.0, 20.0, 5.0]))
     q, qdot, t = sim.q.copy(), sim.qdot.copy(), sim.t
     tau = np.array([1.0, 2.0, 3.0])
-    state_msg = convert.joint_state(names, t, q, qdot, tau)
-    command_msg = convert.joint_state(names, t, effort=tau)
+    encoder = cdr.JointStateEncoder(names)
+    state_bytes, command_bytes = encoder.encode(1, q, qdot, tau), encoder.encode(1, effort=tau)
     ref = cfg.reference.sample(t)
     robot_state = RobotState(t, q, qdot, np.zeros(3))
     out = cfg.law.compute(model, robot_state, ref, cfg.gains, cfg.options, None)
 
-    def build_sim_messages() -> tuple[Any, ...]:
-        return (Clock(clock=convert.time_msg(t)), convert.wrench(t, sim.contact_wrench(), topics.FRAME0),
-                convert.pose(t, sim_model.fk(q, "0"), topics.FRAME0), convert.joint_state(names, t, q, qdot, tau))
+    def build_side_messages() -> tuple[Any, ...]:
+        return (convert.wrench(t, sim.contact_wrench(), topics.FRAME0),
+                convert.pose(t, sim_model.fk(q, "0"), topics.FRAME0), Clock(clock=convert.time_msg(t)))
 
-    def build_controller_messages() -> tuple[Any, ...]:
-        return (convert.joint_state(names, t, effort=out.tau),
-                convert.joint_state(names, t, ref.q, ref.qdot, ref.qddot),
-                convert.joint_state(names, t, out.error, out.error_dot))
+    def encode_controller_messages() -> tuple[bytes, ...]:
+        return (encoder.encode(1, effort=out.tau), encoder.encode(1, ref.q, ref.qdot, ref.qddot),
+                encoder.encode(1, out.error, out.error_dot))
 
-    sim_messages, ctrl_messages = build_sim_messages(), build_controller_messages()
+    side_messages, ctrl_messages = build_side_messages(), encode_controller_messages()
     rows: list[tuple[str, str, float]] = [
         ("sim", "Simulation.step (forward dynamics, integration)", _cost_us(lambda: sim.step(tau))),
-        ("sim", "contact_wrench + fk for the published h_e and pose",
-         _cost_us(lambda: (sim.contact_wrench(), sim_model.fk(q, "0")))),
-        ("sim", "build Clock, WrenchStamped, PoseStamped, JointState (convert.*)", _cost_us(build_sim_messages)),
-        ("sim", "serialize those 4 messages (CDR)",
-         _cost_us(lambda: [serialize_message(m) for m in sim_messages])),
-        ("sim", "decode the command (convert.joint_arrays + time_ns)",
-         _cost_us(lambda: (convert.joint_arrays(command_msg, names, fields=("effort",)),
-                           convert.time_ns(command_msg.header.stamp)))),
-        ("controller", "decode the state (convert.joint_arrays)",
-         _cost_us(lambda: convert.joint_arrays(state_msg, names))),
+        ("sim", "decode the command (cdr.decode_joint_state + convert.joint_arrays)",
+         _cost_us(lambda: convert.joint_arrays(cdr.decode_joint_state(command_bytes), names, fields=("effort",)))),
+        ("sim", "encode /joint_states (cdr.JointStateEncoder)", _cost_us(lambda: encoder.encode(1, q, qdot, tau))),
+        ("sim", "build WrenchStamped, PoseStamped, Clock (convert.*, incl. h_e and fk)",
+         _cost_us(build_side_messages)),
+        ("sim", "serialize those 3 messages (rclpy CDR)",
+         _cost_us(lambda: [serialize_message(m) for m in side_messages])),
+        ("controller", "decode the state (cdr.decode_joint_state + convert.joint_arrays)",
+         _cost_us(lambda: convert.joint_arrays(cdr.decode_joint_state(state_bytes), names))),
         ("controller", f"reference.sample + {cfg.law.name}.compute",
          _cost_us(lambda: cfg.law.compute(model, robot_state, cfg.reference.sample(t), cfg.gains, cfg.options, None))),
-        ("controller", "build command, reference, error JointStates", _cost_us(build_controller_messages)),
-        ("controller", "serialize those 3 messages (CDR)",
-         _cost_us(lambda: [serialize_message(m) for m in ctrl_messages])),
+        ("controller", "encode command, reference, error (cdr.JointStateEncoder)", _cost_us(encode_controller_messages)),
     ]
 
     with DomainLease() as domain_id:
@@ -473,20 +470,21 @@ def profile_costs() -> list[tuple[str, str, float]]:
         rclpy.init(context=context, domain_id=domain_id)
         try:
             node = rclpy.create_node("bench_publish", context=context)
-            pubs = [node.create_publisher(type(m), f"/bench/unread_{i}", topics.STREAM_QOS)
-                    for i, m in enumerate(sim_messages + ctrl_messages)]
-            rows.append(("sim", "publish those 4 (no reader: serialize + rmw write)",
-                         _cost_us(lambda: [p.publish(m) for p, m in zip(pubs[:4], sim_messages)])))
-            rows.append(("controller", "publish those 3 (no reader: serialize + rmw write)",
-                         _cost_us(lambda: [p.publish(m) for p, m in zip(pubs[4:], ctrl_messages)])))
+            sim_pubs = [node.create_publisher(JointState, "/bench/unread_state", topics.STREAM_QOS)] + [
+                node.create_publisher(type(m), f"/bench/unread_{i}", topics.STREAM_QOS) for i, m in enumerate(side_messages)]
+            ctrl_pubs = [node.create_publisher(JointState, f"/bench/unread_ctrl_{i}", topics.STREAM_QOS) for i in range(3)]
+            rows.append(("sim", "publish /joint_states bytes + those 3 (no reader: rmw write)",
+                         _cost_us(lambda: [p.publish(m) for p, m in zip(sim_pubs, (state_bytes, *side_messages))])))
+            rows.append(("controller", "publish those 3 bytes (no reader: rmw write)",
+                         _cost_us(lambda: [p.publish(m) for p, m in zip(ctrl_pubs, ctrl_messages)])))
             node.destroy_node()
-            rows.extend(_node_costs(context, core, state_msg, tau))
+            rows.extend(_node_costs(context, core, state_bytes, tau))
         finally:
             context.try_shutdown()
     return rows
 
 
-def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndarray) -> list[tuple[str, str, float]]:
+def _node_costs(context: Any, core: dict[str, Any], state_bytes: bytes, tau: np.ndarray) -> list[tuple[str, str, float]]:
     """Executor turns and the real nodes' per-step work, timed on nodes built in
     ``context`` from the scenario's parameters. Uses the nodes' private callbacks, so a
     rename degrades to a note rather than a failure."""
@@ -511,7 +509,7 @@ def _node_costs(context: Any, core: dict[str, Any], state_msg: Any, tau: np.ndar
             rows.append(("sim", f"SimNode._publish_state unavailable ({exc})", float("nan")))
         try:
             rows.append(("controller", "ControllerNode._on_state (whole control callback)",
-                         _cost_us(lambda: ctrl_node._on_state(state_msg))))
+                         _cost_us(lambda: ctrl_node._on_state(state_bytes))))
         except AttributeError as exc:
             rows.append(("controller", f"ControllerNode._on_state unavailable ({exc})", float("nan")))
     finally:
@@ -530,9 +528,10 @@ def _turn_costs(context: Any, sim_node: Any, ctrl_node: Any) -> list[tuple[str, 
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from rpp_msgs_py import convert, topics
-
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+
+    from rpp_msgs_py import convert, topics
+    from rpp_msgs_py.executor import StreamExecutor
 
     rows: list[tuple[str, str, float]] = []
     bare = rclpy.create_node("bench_bare", context=context)
@@ -550,36 +549,33 @@ def _turn_costs(context: Any, sim_node: Any, ctrl_node: Any) -> list[tuple[str, 
                                         event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
     source = rclpy.create_node("bench_turn_source", context=context)
     msg = convert.joint_state(JOINT_NAMES, 0.5, position=np.zeros(3), effort=np.zeros(3))
-    cases = (("sim", "SimNode, node added once", sim_node, topics.EFFORT_COMMAND, False),
-             ("sim", "SimNode, rclpy.spin_once(node) per turn as rpp_sim main", sim_node, topics.EFFORT_COMMAND, True),
-             ("controller", "ControllerNode, node added once", ctrl_node, topics.REFERENCE_COMMAND, False),
-             ("either", "bare node with 1 subscription", bare, "/bench/bare_in", False),
-             ("either", "1 sub + 5 pubs, default QoS event handlers", with_events, "/bench/events_default_in", False),
+    standard, stream = SingleThreadedExecutor, StreamExecutor
+    cases = (("sim", "SimNode on SingleThreadedExecutor", sim_node, topics.EFFORT_COMMAND, standard),
+             ("sim", "SimNode on StreamExecutor as rpp_sim main", sim_node, topics.EFFORT_COMMAND, stream),
+             ("controller", "ControllerNode on SingleThreadedExecutor", ctrl_node, topics.REFERENCE_COMMAND, standard),
+             ("controller", "ControllerNode on StreamExecutor as rpp_controller main", ctrl_node,
+              topics.REFERENCE_COMMAND, stream),
+             ("either", "bare node with 1 subscription", bare, "/bench/bare_in", standard),
+             ("either", "1 sub + 5 pubs, default QoS event handlers", with_events, "/bench/events_default_in", standard),
              ("either", "1 sub + 5 pubs, use_default_callbacks=False", without_events, "/bench/events_off_in",
-              False))
+              standard))
     try:
-        for who, label, node, topic, per_turn in cases:
+        for who, label, node, topic, executor_type in cases:
             pub = source.create_publisher(JointState, topic, topics.STREAM_QOS)
             deadline = time.monotonic() + 5.0
             while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
                 time.sleep(0.01)
-            executor = SingleThreadedExecutor(context=context)
-            if per_turn:
-                def turn() -> None:
-                    pub.publish(msg)
-                    rclpy.spin_once(node, executor=executor, timeout_sec=1.0)
-            else:
-                executor.add_node(node)
+            executor = executor_type(context=context)
+            executor.add_node(node)
 
-                def turn() -> None:
-                    pub.publish(msg)
-                    executor.spin_once(timeout_sec=1.0)
+            def turn() -> None:
+                pub.publish(msg)
+                executor.spin_once(timeout_sec=1.0)
             publish_only = _cost_us(lambda: pub.publish(msg))
             for _ in range(1100):   # drain what publish_only queued (depth 1000)
                 executor.spin_once(timeout_sec=0.0)
             rows.append((who, f"executor turn taking 1 message ({label})", _cost_us(turn, 0.1) - publish_only))
-            if not per_turn:
-                executor.remove_node(node)
+            executor.remove_node(node)
             executor.shutdown(timeout_sec=0)
             source.destroy_publisher(pub)
     finally:
@@ -600,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-readers", type=int, default=1, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == "echo":
-        return role_echo(args.shape)
+        return role_echo(args.style, args.shape)
     if args.role == "ping":
         return role_ping(args.style, args.shape, args.steps, args.min_readers)
     if args.steps < 100:
@@ -659,15 +655,15 @@ def print_profile_hint(steps: int, a: float, b: float) -> None:
     def find(prefix: str) -> float:
         return next((us for what, us in cost.items() if what.startswith(prefix)), float("nan"))
 
-    sim_turn = find("executor turn taking 1 message (SimNode, rclpy.spin_once")
-    ctrl_turn = find("executor turn taking 1 message (ControllerNode")
+    sim_turn = find("executor turn taking 1 message (SimNode on StreamExecutor")
+    ctrl_turn = find("executor turn taking 1 message (ControllerNode on StreamExecutor")
     on_path = (find("Simulation.step") + find("SimNode._publish_state") + find("decode the command")
-               + find("ControllerNode._on_state") + sim_turn + 2 * ctrl_turn)
+               + find("ControllerNode._on_state") + sim_turn + ctrl_turn)
     print(f"  per step at (b): {1e6 / b:.0f} us; one bare round trip (a): {1e6 / a:.0f} us")
-    print(f"  critical path estimate {on_path:.0f} us = sim: turn for the command + step + publish 4 messages; "
-          f"controller: 2 turns (wrench, then state) + control callback")
-    print(f"  the rest, {1e6 / b - on_path:.0f} us: DDS delivery latency (2 hops a step), the recorder taking 7 "
-          f"messages a step (one executor turn each) and CPU contention of 3 processes on {os.cpu_count()} CPUs")
+    print(f"  critical path estimate {on_path:.0f} us = sim: turn for the command + step + publish its messages; "
+          f"controller: turn for the state + control callback (in-process costs, no readers)")
+    print(f"  the rest, {1e6 / b - on_path:.0f} us: DDS delivery (2 hops a step, each publish of a hot message "
+          f"pushed to its peer and to the recorder) and CPU contention of 3 processes on {os.cpu_count()} CPUs")
     n = max(1000, steps // 2)
     print(f"  variants (best of {VARIANT_RUNS}; (b) variant {steps} steps, (a) variants {n} round trips):")
     try:
@@ -677,7 +673,7 @@ def print_profile_hint(steps: int, a: float, b: float) -> None:
     except RuntimeError as exc:
         print(f"  variant of (b) without recorder: failed ({exc})")
     for style, shape, recorder, label in (
-            ("spin_once", "bare", False, "pinger on rclpy.spin_once(node) per turn (rpp_sim main)"),
+            ("stream", "bare", False, "both sides on StreamExecutor (as rpp_sim, rpp_controller)"),
             ("executor", "bare", True, "rpp_recorder recording both topics"),
             ("executor", "lockstep", False, "the loop's 7 messages a step (4 out, 3 back)"),
             ("executor", "lockstep", True, "the loop's 7 messages + rpp_recorder recording them")):

@@ -3,8 +3,10 @@
 Subscribes ``/joint_states`` (and ``/rpp/contact_wrench`` for laws that need h_e),
 calls the law selected by the parameter ``controller`` (see :data:`~rpp_control.laws.LAWS`)
 and publishes ``/rpp/effort_command`` stamped with the state it answers, plus the
-reference it tracks and its error (``/rpp/controller/reference``, ``/rpp/controller/error``)
-so that bags show them.
+reference it tracks and its error (``/rpp/controller/reference``, ``/rpp/controller/error``,
+at ``state_publish_rate``, 100 Hz of sim time by default) so that bags show them. State and
+command travel as CDR bytes (:mod:`rpp_msgs_py.cdr`); the node spins on
+:class:`~rpp_msgs_py.executor.StreamExecutor`.
 
 Parameters: ``controller`` (live: switching is bumpless, the new law's state is seeded
 from the last measurement); ``<law>.<gain>`` and ``<law>.<option>`` for every law (live);
@@ -27,7 +29,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from rpp_msgs_py import convert, topics
+from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py.executor import StreamExecutor
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 from rpp_sim.description import RppParameters
 from rpp_sim.model import RppModel
@@ -48,6 +51,9 @@ def parameter_specs() -> list[ParamSpec]:
                   "(empty: config/robot.yaml)", read_only=True),
         floats_spec("model_mass_scale", (1.0, 1.0, 1.0), "factor on each link mass in the controller's model",
                     read_only=True, length=3, minimum=1e-3),
+        float_spec("state_publish_rate", 100.0, f"messages per second of sim time on {topics.CONTROLLER_REFERENCE} "
+                   f"and {topics.CONTROLLER_ERROR} (0: one per state; {topics.EFFORT_COMMAND} always answers every "
+                   "state)", minimum=0.0, maximum=1e6),
         ParamSpec("reference.type", "str", "step", "reference generator", choices=REFERENCE_TYPES),
         floats_spec("reference.q_initial", (0.0, 0.0, 0.0), "step: q_d before t_step", length=3),
         floats_spec("reference.q_final", (0.0, 0.0, 0.0), "step: q_d from t_step on", length=3),
@@ -98,15 +104,17 @@ class ControllerNode(Node):
         self.params = ParameterTable(self, parameter_specs(), self._build, self._on_change)
         self.law_state: Any = None
         self._seed_pending = True            # seed the law's state from the next measurement
-        self._pending: tuple[JointState, np.ndarray, np.ndarray] | None = None  # awaiting its wrench
+        self._pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qdot) awaiting its wrench
         self._wrenches: dict[int, np.ndarray] = {}   # h_e by the stamp of its state
         self._last_stamp = -1
         self._topic_reference = JointReference(np.zeros(3), np.zeros(3), np.zeros(3))
         self.commands_sent = 0
+        self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
         self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
         self.reference_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_REFERENCE)
         self.error_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ERROR)
-        topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state)
+        self._encoders: dict[tuple[str, ...], cdr.JointStateEncoder] = {}
+        topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state, raw=True)
         topics.stream_subscription(self, JointState, topics.REFERENCE_COMMAND, self._on_reference)
         self._wrench_sub: Any = None
         self._wrench_watchdog: Any = None
@@ -119,6 +127,8 @@ class ControllerNode(Node):
         return controller_config(values, self.model)
 
     def _on_change(self, config: ControllerConfig, changed: set[str]) -> None:
+        if "state_publish_rate" in changed:
+            self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
         if "controller" in changed:
             self._seed_pending = True
             self._update_wrench_subscription(config.law)
@@ -145,7 +155,7 @@ class ControllerNode(Node):
         if self._pending is None or time.monotonic() - self._pending_since < WRENCH_WAIT_S:
             return
         pending, self._pending = self._pending, None
-        stamp = convert.time_ns(pending[0].header.stamp)
+        stamp = pending[0]
         self._wrenches[stamp] = self._wrenches[max(self._wrenches)] if self._wrenches else np.zeros(3)
         self.get_logger().warning(f"no {topics.CONTACT_WRENCH} for the state at t = {stamp * 1e-9:.3f} s: "
                                   "using the last known h_e")
@@ -167,30 +177,36 @@ class ControllerNode(Node):
         self._wrenches[stamp] = convert.wrench_force(msg)
         while len(self._wrenches) > 100:
             self._wrenches.pop(next(iter(self._wrenches)))
-        if self._pending is not None and convert.time_ns(self._pending[0].header.stamp) == stamp:
+        if self._pending is not None and self._pending[0] == stamp:
             pending, self._pending = self._pending, None
             self._control(*pending)
 
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, data: bytes) -> None:
+        """A joint state, as CDR bytes (decoded here: cheaper than a message object)."""
         try:
+            msg = cdr.decode_joint_state(data)
             a = convert.joint_arrays(msg, self.model.joint_names)
         except convert.MessageError as exc:
             self.get_logger().warning(f"ignored joint state: {exc}", throttle_duration_sec=1.0)
             return
-        stamp = convert.time_ns(msg.header.stamp)
+        stamp = msg.stamp_ns
         if stamp < self._last_stamp:   # the simulator was reset: wrenches "from the future" are stale
             self._wrenches = {k: v for k, v in self._wrenches.items() if k <= stamp}
         self._last_stamp = stamp
         if self.params.config.law.needs_wrench and stamp not in self._wrenches:
-            self._pending = (msg, a["position"], a["velocity"])   # computed when its wrench arrives
+            self._pending = (stamp, a["position"], a["velocity"])   # computed when its wrench arrives
             self._pending_since = time.monotonic()
             return
-        self._control(msg, a["position"], a["velocity"])
+        self._control(stamp, a["position"], a["velocity"])
 
     # --- the control step ------------------------------------------------------
-    def _control(self, msg: JointState, q: np.ndarray, qdot: np.ndarray) -> None:
+    def _encoder(self, names: tuple[str, ...]) -> cdr.JointStateEncoder:
+        if names not in self._encoders:
+            self._encoders[names] = cdr.JointStateEncoder(names)
+        return self._encoders[names]
+
+    def _control(self, stamp: int, q: np.ndarray, qdot: np.ndarray) -> None:
         cfg = self.params.config
-        stamp = convert.time_ns(msg.header.stamp)
         t = stamp * 1e-9
         state = RobotState(t, q, qdot, self._wrenches.get(stamp, np.zeros(3)))
         if self._seed_pending:
@@ -199,21 +215,20 @@ class ControllerNode(Node):
         ref = self._topic_reference if cfg.reference is None else cfg.reference.sample(t)
         out = cfg.law.compute(self.model, state, ref, cfg.gains, cfg.options, self.law_state)
         self.law_state = out.internal
-        names = self.model.joint_names
-        command = convert.joint_state(names, t, effort=out.tau)
-        command.header.stamp = msg.header.stamp
-        self.command_pub.publish(command)
+        names = tuple(self.model.joint_names)
+        self.command_pub.publish(self._encoder(names).encode(stamp, effort=out.tau))
         self.commands_sent += 1
-        axes = names if cfg.law.space == "joint" else ("x", "y", "z")
-        self.reference_pub.publish(convert.joint_state(names, t, ref.q, ref.qdot, ref.qddot))
-        self.error_pub.publish(convert.joint_state(axes, t, out.error, out.error_dot))
+        if self._state_throttle.due(stamp):
+            axes = names if cfg.law.space == "joint" else ("x", "y", "z")
+            self.reference_pub.publish(self._encoder(names).encode(stamp, ref.q, ref.qdot, ref.qddot))
+            self.error_pub.publish(self._encoder(axes).encode(stamp, out.error, out.error_dot))
 
 
 def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     node = ControllerNode()
     try:
-        rclpy.spin(node)
+        rclpy.spin(node, executor=StreamExecutor())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -37,7 +37,6 @@ import rclpy
 import yaml
 from rcl_interfaces.msg import SetParametersResult
 from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
@@ -46,6 +45,7 @@ from std_srvs.srv import Trigger
 from rpp_msgs_py import topics
 from rpp_msgs_py.bag import read_bag
 from rpp_msgs_py.dds import DomainLease, localhost_env, restrict_to_localhost
+from rpp_msgs_py.executor import StreamExecutor
 
 from .scenario import Scenario
 
@@ -168,7 +168,7 @@ class LiveRun:
         self.harness, self.scenario, self.duration, self.bag = harness, scenario, duration, bag
         self.processes, self.timeout = processes, timeout
         self.context = harness.context
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = StreamExecutor(context=self.context)
         self.sim_time = 0.0
         self.status: dict[str, Any] = {"status": "starting", "steps": 0}
         self.nodes: dict[str, Any] = {}

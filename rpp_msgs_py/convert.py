@@ -20,9 +20,14 @@ class MessageError(ValueError):
     """A message that cannot be used, with the reason."""
 
 
+def sim_time_ns(t: float) -> int:
+    """Sim time (s) in integer nanoseconds, rounded: the stamps of the graph."""
+    return int(round(t * 1e9))
+
+
 def time_msg(t: float) -> Time:
     """Sim time (s) as a builtin_interfaces/Time, rounded to the nanosecond."""
-    ns = int(round(t * 1e9))
+    ns = sim_time_ns(t)
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 

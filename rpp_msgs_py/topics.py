@@ -34,7 +34,6 @@ LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-
 def stream_publisher(node: Any, msg_type: type, topic: str) -> Any:
     """A publisher of a 1 kHz stream (STREAM_QOS) without QoS event handlers: rclpy's
     defaults (warnings on incompatible QoS) add a wait-set entry each, paid on every
@@ -43,7 +42,34 @@ def stream_publisher(node: Any, msg_type: type, topic: str) -> Any:
                                  event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
 
-def stream_subscription(node: Any, msg_type: type, topic: str, callback: Callable[[Any], None]) -> Any:
-    """A subscription to a 1 kHz stream; see :func:`stream_publisher`."""
-    return node.create_subscription(msg_type, topic, callback, STREAM_QOS,
+def stream_subscription(node: Any, msg_type: type, topic: str, callback: Callable[[Any], None],
+                        raw: bool = False) -> Any:
+    """A subscription to a 1 kHz stream; see :func:`stream_publisher`. ``raw``: the
+    callback gets the CDR bytes (see :mod:`rpp_msgs_py.cdr`)."""
+    return node.create_subscription(msg_type, topic, callback, STREAM_QOS, raw=raw,
                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+
+
+class SimTimeThrottle:
+    """Lets through one message per period of sim time: the first stamped in each
+    period [k / rate, (k + 1) / rate). ``rate_hz = 0`` lets every message through.
+    Buckets follow the stamp, so a reset (time going back) publishes again at once.
+    Used for the topics that a 1 kHz loop does not need at 1 kHz (pose, clock, the
+    controller's reference and error): every message costs each of its readers."""
+
+    def __init__(self, rate_hz: float = 0.0) -> None:
+        if not (rate_hz >= 0.0 and rate_hz < float("inf")):
+            raise ValueError(f"publish rate must be >= 0 Hz and finite, got {rate_hz!r}")
+        self.rate_hz = float(rate_hz)
+        self._period_ns = int(round(1e9 / rate_hz)) if rate_hz > 0 else 0
+        self._last_bucket: int | None = None
+
+    def due(self, stamp_ns: int) -> bool:
+        """Whether the message stamped stamp_ns goes out (and, if so, its period is used)."""
+        if not self._period_ns:
+            return True
+        bucket = stamp_ns // self._period_ns
+        if bucket == self._last_bucket:
+            return False
+        self._last_bucket = bucket
+        return True

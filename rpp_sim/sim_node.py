@@ -4,6 +4,9 @@ Integrates :class:`~rpp_sim.simulator.Simulation` and publishes ``/joint_states`
 (effort = torque actually applied), ``/rpp/contact_wrench`` (h_e in frame 0),
 ``/rpp/ee_pose``, ``/clock`` and the latched ``/robot_description``; takes
 ``/rpp/effort_command`` (JointState, effort field, stamped with the state it answers).
+Pose and clock go out at ``publish_rate.*`` (100 Hz of sim time by default), the rest
+every step. The two loop messages travel as CDR bytes (:mod:`rpp_msgs_py.cdr`) and the
+node spins on :class:`~rpp_msgs_py.executor.StreamExecutor` in lockstep.
 
 Stepping modes (parameter ``mode``, read-only):
 - ``lockstep`` (default): state k is published, the simulator waits for the command
@@ -38,7 +41,8 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 
-from rpp_msgs_py import convert, topics
+from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py.executor import StreamExecutor
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 
 from .description import RppParameters
@@ -83,7 +87,21 @@ def parameter_specs() -> list[ParamSpec]:
                    "(realtime) or an error (lockstep)", minimum=1e-3, maximum=3600.0),
         ParamSpec("timeout_behavior", "str", "brake", "what a missing command leads to", choices=TIMEOUT_BEHAVIORS),
         float_spec("brake_damping", 5.0, "brake: tau = -brake_damping * qdot", minimum=0.0, maximum=1e4),
-    ]
+    ] + [float_spec(f"publish_rate.{topic}", rate, f"{description}: messages per second of sim time (0: every "
+                    "step; /joint_states always goes out every step)", minimum=0.0, maximum=1e6)
+         for topic, rate, description in PUBLISH_RATES]
+
+
+#: Topics published at a rate of their own: name, default rate (Hz of sim time, 0: every
+#: step) and what they carry. Every message costs each of its readers (the recorder reads
+#: all), so what the loop does not need goes out at 100 Hz, as simulators publish /clock and
+#: controllers their state; the sensor data stays at every step: laws that read h_e answer
+#: each state with the wrench of the same step.
+PUBLISH_RATES = (
+    ("contact_wrench", 0.0, f"{topics.CONTACT_WRENCH} (h_e)"),
+    ("ee_pose", 100.0, f"{topics.EE_POSE} (forward kinematics of /joint_states)"),
+    ("clock", 100.0, f"{topics.CLOCK} (sim time for use_sim_time nodes)"),
+)
 
 
 def sim_config(values: Mapping[str, Any]) -> SimConfig:
@@ -105,6 +123,7 @@ class SimNode(Node):
         self.params = ParameterTable(self, parameter_specs(), self._build, self._apply)
         self.sim = Simulation(self.model, self.params.config)
         v = self.params.values
+        self.throttles = {topic: topics.SimTimeThrottle(v[f"publish_rate.{topic}"]) for topic, _, _ in PUBLISH_RATES}
         self.mode, self.duration_steps = v["mode"], self._duration_steps()
 
         self.state_pub = topics.stream_publisher(self, JointState, topics.JOINT_STATES)
@@ -114,7 +133,9 @@ class SimNode(Node):
         self.status_pub = self.create_publisher(String, topics.SIM_STATUS, topics.LATCHED_QOS)
         self.create_publisher(String, topics.ROBOT_DESCRIPTION, topics.LATCHED_QOS).publish(
             String(data=self.model.urdf))
-        self.command_sub = topics.stream_subscription(self, JointState, topics.EFFORT_COMMAND, self._on_command)
+        self._state_encoder = cdr.JointStateEncoder(self.model.joint_names)
+        self.command_sub = topics.stream_subscription(self, JointState, topics.EFFORT_COMMAND, self._on_command,
+                                                      raw=True)
         self.create_service(Trigger, "~/pause", self._srv_pause)
         self.create_service(Trigger, "~/resume", self._srv_resume)
         self.create_service(Trigger, "~/reset", self._srv_reset)
@@ -140,6 +161,11 @@ class SimNode(Node):
     def _build(self, values: Mapping[str, Any]) -> SimConfig:
         if self.model is None:
             self.model = RppModel(RppParameters.from_yaml(values["robot_parameters_file"] or None))
+        for topic, _, _ in PUBLISH_RATES:
+            rate = values[f"publish_rate.{topic}"]
+            if rate * values["dt"] > 1.0 + 1e-9:
+                raise ValueError(f"publish_rate.{topic} = {rate} Hz is faster than the step rate 1/dt = "
+                                 f"{1.0 / values['dt']:g} Hz (0 means every step)")
         return sim_config(values).validate(self.model)
 
     def _apply(self, config: SimConfig, changed: set[str]) -> None:
@@ -147,6 +173,9 @@ class SimNode(Node):
             return
         self.sim.configure(config)      # q0/qdot0 take effect at the next reset
         self.duration_steps = self._duration_steps()
+        for topic in self.throttles:
+            if f"publish_rate.{topic}" in changed:
+                self.throttles[topic] = topics.SimTimeThrottle(self.params.values[f"publish_rate.{topic}"])
 
     def _duration_steps(self) -> int:
         v = self.params.values
@@ -157,11 +186,15 @@ class SimNode(Node):
         sim, t = self.sim, self.sim.t
         # Joint states first: they are what the controller answers, on the critical path of
         # lockstep. A controller that needs h_e holds the state until its wrench arrives.
-        self.state_pub.publish(convert.joint_state(self.model.joint_names, t, sim.q, sim.qdot, tau_applied))
+        stamp_ns = convert.sim_time_ns(t)
+        self.state_pub.publish(self._state_encoder.encode(stamp_ns, sim.q, sim.qdot, tau_applied))
         self._published_wall = time.monotonic()
-        self.wrench_pub.publish(convert.wrench(t, sim.contact_wrench(), topics.FRAME0))
-        self.pose_pub.publish(convert.pose(t, self.model.fk(sim.q, "0"), topics.FRAME0))
-        self.clock_pub.publish(Clock(clock=convert.time_msg(t)))
+        if self.throttles["contact_wrench"].due(stamp_ns):
+            self.wrench_pub.publish(convert.wrench(t, sim.contact_wrench(), topics.FRAME0))
+        if self.throttles["ee_pose"].due(stamp_ns):
+            self.pose_pub.publish(convert.pose(t, self.model.fk(sim.q, "0"), topics.FRAME0))
+        if self.throttles["clock"].due(stamp_ns):
+            self.clock_pub.publish(Clock(clock=convert.time_msg(t)))
 
     def _publish_status(self) -> None:
         self.status_pub.publish(String(data=json.dumps({
@@ -200,7 +233,7 @@ class SimNode(Node):
             return
         self._publish_state(tau)
         if self.mode == "lockstep":
-            self._awaiting_ns = convert.time_ns(convert.time_msg(self.sim.t))
+            self._awaiting_ns = convert.sim_time_ns(self.sim.t)
 
     def _start(self) -> None:
         self._started = True
@@ -209,22 +242,30 @@ class SimNode(Node):
         self._publish_status()
         self._publish_state(np.zeros(self.model.nq))
         if self.mode == "lockstep":
-            self._awaiting_ns = convert.time_ns(convert.time_msg(self.sim.t))
+            self._awaiting_ns = convert.sim_time_ns(self.sim.t)
 
-    def _on_command(self, msg: JointState) -> None:
+    def _drop(self, what: str, reason: str) -> None:
+        self.dropped_commands += 1
+        self.last_drop_reason = reason
+        self.get_logger().warning(f"dropped effort command {what}: {reason}", throttle_duration_sec=1.0)
+
+    def _on_command(self, data: bytes) -> None:
+        """An effort command, as CDR bytes (decoded here: cheaper than a message object)."""
+        try:
+            msg = cdr.decode_joint_state(data)
+        except convert.MessageError as exc:
+            self._drop("(undecodable)", str(exc))   # no stamp to answer: the state keeps waiting
+            return
         try:
             tau = convert.joint_arrays(msg, self.model.joint_names, fields=("effort",))["effort"]
         except convert.MessageError as exc:
             tau = None
-            self.dropped_commands += 1
-            self.last_drop_reason = str(exc)
-            self.get_logger().warning(f"dropped effort command stamped {convert.time_ns(msg.header.stamp)} ns: {exc}",
-                                      throttle_duration_sec=1.0)
+            self._drop(f"stamped {msg.stamp_ns} ns", str(exc))
         if self.mode == "realtime":
             if tau is not None:
                 self._last_command, self._last_command_wall = tau, time.monotonic()
             return
-        if convert.time_ns(msg.header.stamp) != self._awaiting_ns:
+        if msg.stamp_ns != self._awaiting_ns:
             return   # stale: it answers an earlier state (e.g. before a reset)
         tau = self._safe_torque() if tau is None else tau
         if self.status == "paused":
@@ -313,7 +354,9 @@ class SimNode(Node):
 def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
     node = SimNode()
-    executor = SingleThreadedExecutor()
+    # Lockstep: the command is the critical path, taken on the executor's fast lane.
+    # Real time: the step timer is, so every turn is a standard one.
+    executor = StreamExecutor() if node.mode == "lockstep" else SingleThreadedExecutor()
     executor.add_node(node)
     code = 0
     try:

@@ -97,7 +97,7 @@ class Simulation:
 
     def __init__(self, model: RppModel, config: SimConfig | None = None) -> None:
         self.model = model
-        self.config = (config or SimConfig()).validate(model)
+        self.configure(config or SimConfig())
         self.reset()
 
     def reset(self) -> None:
@@ -116,32 +116,35 @@ class Simulation:
     def configure(self, config: SimConfig) -> None:
         """Use ``config`` from the next step on, keeping the state (q0/qdot0 act at reset)."""
         self.config = config.validate(self.model)
+        limit = np.asarray(self.config.torque_limit, dtype=float)
+        self._tau_max = np.where(limit > 0, limit, np.inf)     # saturation bounds (inf: none)
         self._h_e = None
 
     def contact_wrench(self) -> Array:
         """h_e in frame 0 at the current state (a copy)."""
         if self._h_e is None:
-            x = self.model.ee_position(self.q)
-            xdot = self.model.ee_velocity(self.q, self.qdot)
-            self._h_e = self.config.wall.force(x, xdot)
+            wall = self.config.wall
+            if not wall.enabled:      # no environment: skip the kinematics
+                self._h_e = np.zeros(3)
+            else:
+                self._h_e = wall.force(self.model.ee_position(self.q), self.model.ee_velocity(self.q, self.qdot))
         return self._h_e.copy()
 
     def actuator_torque(self, tau_command: Array) -> Array:
         """The torque the actuators apply: command + disturbance, saturated per joint."""
-        tau = np.asarray(tau_command, dtype=float).copy()
+        tau = np.asarray(tau_command, dtype=float)
         d = self.config.disturbance
         if d.kind == "sinusoid":
-            tau += np.asarray(d.amplitude) * np.sin(d.omega * self.t)
+            tau = tau + np.asarray(d.amplitude) * np.sin(d.omega * self.t)
         elif d.kind == "noise":
-            tau += np.asarray(d.amplitude) * self._rng.standard_normal(self.model.nq)
-        limit = np.asarray(self.config.torque_limit)
-        return np.where(limit > 0, np.clip(tau, -limit, limit), tau)
+            tau = tau + np.asarray(d.amplitude) * self._rng.standard_normal(self.model.nq)
+        return np.clip(tau, -self._tau_max, self._tau_max)
 
     def step(self, tau_command: Array) -> Array:
         """Advance one dt under ``tau_command`` (held constant over the step); return the
         torque actually applied. The command must be finite and of size nq."""
         tau_command = np.asarray(tau_command, dtype=float)
-        if tau_command.shape != (self.model.nq,) or not np.all(np.isfinite(tau_command)):
+        if tau_command.shape != (self.model.nq,) or not np.isfinite(tau_command).all():
             raise ValueError(f"torque command must be {self.model.nq} finite numbers, got {tau_command!r}")
         tau = self.actuator_torque(tau_command)
         h_e = self.contact_wrench()

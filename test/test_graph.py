@@ -174,7 +174,8 @@ def test_a_law_that_needs_h_e_gets_the_wrench_of_the_same_step(rpp_harness, monk
     monkeypatch.setitem(LAWS, _WrenchEcho.name, _WrenchEcho())
     scenario = Scenario.load("exp1_joint_pd_step").with_overrides([
         "rpp_controller.controller=test_wrench_echo", "rpp_controller.test_wrench_echo.kp=[400,380,250]",
-        "rpp_controller.test_wrench_echo.kd=[30,40,15]", "rpp_sim.wall.enabled=true", "rpp_sim.wall.x_wall=0.6",
+        "rpp_controller.test_wrench_echo.kd=[30,40,15]", "rpp_controller.state_publish_rate=0",
+        "rpp_sim.wall.enabled=true", "rpp_sim.wall.x_wall=0.6",
         "rpp_sim.wall.stiffness=200.0"])
     result = rpp_harness.run(scenario, duration=1.0)
     wrench, seen = result.signals["contact_wrench"], result.signals["controller_error"]
@@ -212,7 +213,10 @@ def test_a_run_bag_passes_the_mcap_checklist(rpp_harness):
     contents = check_bag(result.bag, expected)
     assert contents is not None
     counts = {t: len(v) for t, v in read_bag(result.bag).items()}
-    assert counts[topics.JOINT_STATES] == counts[topics.CONTACT_WRENCH] == counts[topics.CLOCK] == 500
+    # every step: the loop's data; at the default 100 Hz of sim time: one message per 10 steps
+    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == counts[topics.CONTACT_WRENCH] == 500
+    assert counts[topics.EE_POSE] == counts[topics.CLOCK] == 50
+    assert counts[topics.CONTROLLER_REFERENCE] == counts[topics.CONTROLLER_ERROR] == 50
 
 
 def test_references_from_the_topic(rpp_harness):

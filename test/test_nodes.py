@@ -31,7 +31,8 @@ def _spin(executor, until, timeout=20.0):
 def test_malformed_commands_never_reach_the_dynamics(ros_context):
     """A hand-written controller answers every state, but steps 10-12 with NaN, two
     joints, wrong names: each is dropped with its reason, those steps run the brake,
-    and the simulator keeps stepping to the end."""
+    and the simulator keeps stepping to the end. Before answering state 20 it also sends
+    bytes that are no JointState at all: dropped, and state 20 waits for its answer."""
     context, _ = ros_context
     sim = SimNode(context=context, parameter_overrides=[Parameter("duration", value=0.05)])
     peer = Node("rogue_controller", context=context)
@@ -46,6 +47,8 @@ def test_malformed_commands_never_reach_the_dynamics(ros_context):
         effort, names = bad.get(k, (list(sim.model.gravity(np.array(msg.position))), sim.model.joint_names))
         cmd = convert.joint_state(names, 0.0, effort=effort)
         cmd.header.stamp = msg.header.stamp
+        if k == 20:
+            pub.publish(b"\x00\x01\x00\x00" + b"\xff" * 12)   # raw bytes go out as they are
         pub.publish(cmd)
 
     peer.create_subscription(JointState, topics.JOINT_STATES, answer, topics.STREAM_QOS)
@@ -54,12 +57,14 @@ def test_malformed_commands_never_reach_the_dynamics(ros_context):
     executor.add_node(peer)
     _spin(executor, lambda: sim.finished)
     assert sim.status == "done" and sim.sim.step_count == 50 and len(states) == 50
-    assert sim.dropped_commands == 3 and "joint names" in sim.last_drop_reason
+    assert sim.dropped_commands == 4 and "overruns the message" in sim.last_drop_reason
     efforts = np.array([s.effort for s in states])
     assert np.all(np.isfinite(efforts))
     qdot = np.array([s.velocity for s in states])
     for k in (10, 11, 12):   # the effort at state k+1 is what was applied over step k: the brake
         assert np.allclose(efforts[k + 1], -5.0 * qdot[k], atol=1e-12)
+    q = np.array([s.position for s in states])
+    assert np.allclose(efforts[21], sim.model.gravity(q[20]), atol=1e-12)   # state 20 got its real answer
     executor.shutdown(timeout_sec=0)
     sim.destroy_node()
     peer.destroy_node()
@@ -77,6 +82,29 @@ def test_lockstep_without_a_controller_stops_with_an_error_naming_the_topic(ros_
     assert time.monotonic() - started < 2.0
     executor.shutdown(timeout_sec=0)
     sim.destroy_node()
+
+
+def test_sigint_in_the_middle_of_a_lockstep_run_ends_each_node_cleanly():
+    """SIGINT shuts rclpy's context down at any moment, often inside the 1 kHz callback:
+    the node must exit with code 0 and no traceback, first the controller, then the sim."""
+    with DomainLease() as domain_id:
+        env = localhost_env(domain_id)
+        sim = subprocess.Popen([sys.executable, "-m", "rpp_sim.sim_node", "--ros-args", "-p", "duration:=60.0"],
+                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        ctrl = subprocess.Popen([sys.executable, "-m", "rpp_control.controller_node"],
+                                env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            time.sleep(4.0)                       # start-up, discovery, then stepping at ~1 kHz
+            assert sim.poll() is None and ctrl.poll() is None
+            for proc in (ctrl, sim):
+                proc.send_signal(subprocess.signal.SIGINT)
+                out, _ = proc.communicate(timeout=20)
+                assert proc.returncode == 0 and "Traceback" not in out, out[-2000:]
+        finally:
+            for proc in (ctrl, sim):
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait()
 
 
 def test_realtime_holds_a_fresh_command_then_brakes_never_a_stale_torque(ros_context):
@@ -127,6 +155,30 @@ def test_pause_resume_and_reset_services(rpp_harness):
     t = result.t
     assert np.count_nonzero(t == 0.0) == 2                       # the start, and the reset
     assert result.steps == 1000 and np.allclose(result.q[-1], [0.3, -0.1, 0.1], atol=0.02)
+
+
+def test_publish_rates_thin_the_side_topics_and_are_checked_against_the_step_rate(rpp_harness):
+    """Rates are in Hz of sim time, so the counts are exact; a rate above 1/dt is refused
+    with the reason and the run keeps the old one."""
+    from rpp_msgs_py.bag import read_bag
+
+    scenario = Scenario.load("exp1_joint_pd_step").with_overrides([
+        "rpp_sim.publish_rate.contact_wrench=250", "rpp_sim.publish_rate.ee_pose=20",
+        "rpp_controller.state_publish_rate=0"])
+    with rpp_harness.start(scenario, duration=0.4) as live:
+        live.spin_until_sim_time(0.1)
+        (res,) = live.set_parameters("rpp_sim", **{"publish_rate.ee_pose": 5000.0})
+        assert not res.successful and "faster than the step rate 1/dt = 1000 Hz" in res.reason
+        (res,) = live.set_parameters("rpp_controller", state_publish_rate=-1.0)
+        assert not res.successful and "out of range" in res.reason     # the descriptor's range
+        assert live.get_parameters("rpp_sim", "publish_rate.ee_pose") == [20.0]
+        result = live.finish()
+    counts = {t: len(v) for t, v in read_bag(result.bag).items()}
+    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == 400
+    assert counts[topics.CONTACT_WRENCH] == 100 and counts[topics.EE_POSE] == 8 and counts[topics.CLOCK] == 40
+    assert counts[topics.CONTROLLER_REFERENCE] == counts[topics.CONTROLLER_ERROR] == 400
+    # the thinned wrench is the first of each 4 ms period: stamps 0, 4, 8 ... ms
+    assert np.allclose(np.diff(result.signals["contact_wrench"]["t"]), 0.004)
 
 
 @pytest.mark.parametrize("name", available_scenarios())

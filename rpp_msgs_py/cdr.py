@@ -1,0 +1,120 @@
+"""sensor_msgs/JointState as CDR bytes, without rosidl message objects.
+
+The 1 kHz loop's two hot messages (``/joint_states`` and ``/rpp/effort_command``) are
+published as serialized bytes (``Publisher.publish(bytes)``) and taken raw
+(``raw=True`` subscriptions): building a Python message, converting it to C and
+serializing it costs more than the arithmetic of a step. The layout is the one
+rmw_fastrtps writes (XCDR1, little endian, ``00 01 00 00`` encapsulation; primitives
+aligned to their size from the start of the payload); ``test_cdr`` checks both
+directions against rclpy's own ``serialize_message``/``deserialize_message``.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from .convert import MessageError
+
+ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+_STAMP = struct.Struct("<iI")
+_FIELDS = ("position", "velocity", "effort")
+_EMPTY = np.zeros(0)
+_EMPTY.flags.writeable = False
+
+
+class JointStateData(NamedTuple):
+    """A decoded JointState: the stamp in ns, the frame, the names and three float arrays
+    (empty when the message leaves the field empty). Field names match the message's,
+    so :func:`rpp_msgs_py.convert.joint_arrays` validates it like a JointState."""
+
+    stamp_ns: int
+    frame_id: str
+    name: tuple[str, ...]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+def _string(text: str, offset: int) -> bytes:
+    """A CDR string (uint32 length with the NUL, bytes, NUL) at ``offset`` (4-aligned),
+    padded so the next field starts 4-aligned."""
+    raw = text.encode("utf-8") + b"\x00"
+    return _U32.pack(len(raw)) + raw + b"\x00" * (-(offset + 4 + len(raw)) % 4)
+
+
+class JointStateEncoder:
+    """Serializes JointStates with fixed joint names and frame: the bytes up to the
+    arrays are built once, per message only the stamp and the arrays are packed."""
+
+    def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
+        body = _string(frame_id, 8)
+        names_block = _U32.pack(len(names))
+        for n in names:
+            names_block += _string(n, 8 + len(body) + len(names_block))
+        self._after_stamp = body + names_block
+        self._offset = 8 + len(self._after_stamp)     # payload offset where the arrays start (4-aligned)
+
+    def encode(self, stamp_ns: int, position: Sequence[float] | None = None,
+               velocity: Sequence[float] | None = None, effort: Sequence[float] | None = None) -> bytes:
+        """The CDR bytes of the JointState (None: an empty field, as the message allows)."""
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        parts = [ENCAPSULATION_CDR_LE, _STAMP.pack(sec, nanosec), self._after_stamp]
+        offset = self._offset
+        for values in (position, velocity, effort):
+            if values is None or len(values) == 0:
+                parts.append(b"\x00\x00\x00\x00")
+                offset += 4
+                continue
+            data = np.ascontiguousarray(values, dtype="<f8").tobytes()
+            pad = (-(offset + 4)) % 8
+            parts.append(_U32.pack(len(data) // 8) + b"\x00" * pad + data)
+            offset += 4 + pad + len(data)
+        return b"".join(parts)
+
+
+def _read_string(payload: memoryview, at: int) -> tuple[str, int]:
+    """The CDR string whose length field is at ``at``, and the 4-aligned offset after it."""
+    (length,) = _U32.unpack_from(payload, at)
+    end = at + 4 + length
+    if length < 1 or end > len(payload):
+        raise MessageError(f"string of length {length} at byte {at} overruns the message")
+    return str(payload[at + 4:end - 1], "utf-8"), end + (-end % 4)
+
+
+def decode_joint_state(data: bytes) -> JointStateData:
+    """Parse CDR bytes of a JointState; MessageError says what is wrong with them."""
+    if data[:2] != ENCAPSULATION_CDR_LE[:2]:
+        raise MessageError(f"not a little-endian CDR JointState (encapsulation {bytes(data[:4]).hex()})")
+    payload = memoryview(data)[4:]
+    try:
+        sec, nanosec = _STAMP.unpack_from(payload, 0)
+        frame_id, offset = _read_string(payload, 8)
+        (count,) = _U32.unpack_from(payload, offset)
+        offset += 4
+        if 8 * count > len(payload):
+            raise MessageError(f"{count} joint names cannot fit in {len(payload)} bytes")
+        names = []
+        for _ in range(count):
+            name, offset = _read_string(payload, offset)
+            names.append(name)
+        arrays = []
+        for field in _FIELDS:
+            (n,) = _U32.unpack_from(payload, offset)
+            offset += 4
+            if n:
+                offset += -offset % 8
+                if offset + 8 * n > len(payload):
+                    raise MessageError(f"{field}: {n} values overrun the message")
+                arrays.append(np.frombuffer(payload, dtype="<f8", count=n, offset=offset).copy())
+                offset += 8 * n
+            else:
+                arrays.append(_EMPTY)
+    except struct.error as exc:
+        raise MessageError(f"truncated JointState ({len(data)} bytes): {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MessageError(f"JointState string is not UTF-8: {exc}") from None
+    return JointStateData(sec * 1_000_000_000 + nanosec, frame_id, tuple(names), *arrays)

@@ -1,0 +1,149 @@
+"""An executor with a fast lane for topic data, for nodes on a 1 kHz loop.
+
+rclpy's :class:`~rclpy.executors.SingleThreadedExecutor` rebuilds its wait set from
+every entity of every node (subscriptions, the parameter services, timers, QoS event
+waitables, guard conditions) and wraps each callback in a Task, on every turn: about
+100 us of Python per message here, paid twice per lockstep step on the critical path.
+:class:`StreamExecutor` takes subscription messages from a wait set that holds only
+the nodes' subscriptions and calls their callbacks directly, in this thread; services,
+timers, clients and waitables get a standard turn at least every ``service_period``
+seconds while messages flow, and the executor falls back to standard turns when they
+stop. Callbacks run one at a time in the spinning thread, exactly as on a
+SingleThreadedExecutor; only the delay of non-subscription work changes while a stream
+flows (at most ``service_period`` plus one callback).
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from contextlib import ExitStack
+from typing import Any
+
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
+
+#: The most messages taken from one subscription in one turn (then the others get a go).
+MAX_TAKES_PER_TURN = 100
+
+
+def _fast_lane_eligible(sub: Subscription) -> bool:
+    """Plain-function callbacks: the ones the lane can call as the standard executor
+    would (coroutine callbacks stay with the standard turns)."""
+    return not inspect.iscoroutinefunction(sub.callback)
+
+
+class StreamExecutor(SingleThreadedExecutor):
+    """A SingleThreadedExecutor whose subscriptions are served by a lean wait-and-take
+    loop while messages keep coming; everything else gets a standard turn at least every
+    ``service_period`` s then. When no message came for two periods it spins exactly as
+    a SingleThreadedExecutor (timers on time, any message switching the lane back on)."""
+
+    def __init__(self, *, context: Any = None, service_period: float = 0.005) -> None:
+        super().__init__(context=context)
+        if not service_period > 0:
+            raise ValueError(f"service_period must be > 0 s, got {service_period!r}")
+        self.service_period = float(service_period)
+        self._next_standard_turn = 0.0
+        self._lane_active_until = 0.0
+        self._lane_key: tuple[int, ...] = ()
+        self._lane: list[Subscription] = []
+        self._wait_set: Any = None
+
+    def _lane_subscriptions(self) -> list[Subscription]:
+        """The eligible subscriptions of the executor's nodes; the wait set is rebuilt
+        only when they change (a node subscribed or unsubscribed)."""
+        subs = [s for node in self.get_nodes() for s in node.subscriptions]
+        key = tuple(id(s) for s in subs)
+        if key != self._lane_key:
+            self._lane_key = key
+            self._lane = [s for s in subs if _fast_lane_eligible(s)]
+            self._wait_set = (_rclpy.WaitSet(len(self._lane), 0, 0, 0, 0, 0, self._context.handle)
+                              if self._lane else None)
+        return self._lane
+
+    def _mark_lane_active(self) -> None:
+        self._lane_active_until = time.monotonic() + 2 * self.service_period
+
+    def _take_subscription(self, sub: Subscription) -> Any:
+        """A standard turn taking a lane subscription's message: the stream is flowing."""
+        if sub in self._lane:
+            self._mark_lane_active()
+        return super()._take_subscription(sub)
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        """One turn. While the lane is active: wait (at most ``timeout_sec``, and until
+        the next standard turn is due) for subscription messages, handle them, then give
+        the standard turn if due. Idle: one standard turn.
+
+        The due standard turn goes right after the callbacks, when the node has just
+        published and its peers are busy answering: in a lockstep loop that is slack
+        time, so services and timers cost the loop nearly nothing.
+        """
+        lane = self._lane_subscriptions()
+        now = time.monotonic()
+        if not lane or now > self._lane_active_until:
+            super().spin_once(timeout_sec)
+            self._next_standard_turn = time.monotonic() + self.service_period
+            return
+        wait_s = max(0.0, self._next_standard_turn - now)
+        if timeout_sec is not None and timeout_sec >= 0:
+            wait_s = min(wait_s, timeout_sec)
+        ready = self._wait(lane, wait_s)
+        if self._is_shutdown:
+            return
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        for sub in ready:
+            self._take_all(sub)
+        if ready:
+            self._mark_lane_active()
+        now = time.monotonic()
+        if now >= self._next_standard_turn:
+            self._next_standard_turn = now + self.service_period
+            super().spin_once(timeout_sec=0)
+
+    def _wait(self, lane: list[Subscription], wait_s: float) -> list[Subscription]:
+        """The lane's subscriptions with data after waiting at most wait_s."""
+        wait_set = self._wait_set
+        with ExitStack() as handles:
+            live = []
+            for sub in lane:
+                try:
+                    handles.enter_context(sub.handle)
+                except InvalidHandle:   # destroyed since the lane was built: skip it
+                    self._lane_key = ()
+                    continue
+                live.append(sub)
+            handles.enter_context(self._context.handle)
+            wait_set.clear_entities()
+            for sub in live:
+                wait_set.add_subscription(sub.handle)
+            wait_set.wait(max(0, int(wait_s * 1e9)))
+            ready = set(wait_set.get_ready_entities("subscription"))
+        return [sub for sub in live if sub.handle.pointer in ready]
+
+    def _take_all(self, sub: Subscription) -> None:
+        """Call the callback for each message queued on sub (up to MAX_TAKES_PER_TURN)."""
+        for _ in range(MAX_TAKES_PER_TURN):
+            try:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            except InvalidHandle:   # destroyed by an earlier callback of this turn
+                self._lane_key = ()
+                return
+            if taken is None:
+                return
+            try:
+                if sub._callback_type is Subscription.CallbackType.MessageOnly:
+                    sub.callback(taken[0])
+                else:                    # (msg, message info), as the standard executor passes them
+                    sub.callback(*taken)
+            except Exception:
+                # SIGINT shuts the context down asynchronously: a callback publishing at that
+                # moment fails. That is the shutdown, not an error of the callback.
+                if not self._context.ok():
+                    raise ExternalShutdownException() from None
+                raise
