@@ -434,8 +434,8 @@ def profile_costs() -> list[tuple[str, str, float]]:
         sim.step(np.array([5.0, 20.0, 5.0]))
     q, qdot, t = sim.q.copy(), sim.qdot.copy(), sim.t
     tau = np.array([1.0, 2.0, 3.0])
-    encoder = cdr.JointStateEncoder(names)
-    state_bytes, command_bytes = encoder.encode(1, q, qdot, tau), encoder.encode(1, effort=tau)
+    codec = cdr.JointStateCodec(names)
+    state_bytes, command_bytes = codec.encode(1, q, qdot, tau), codec.encode(1, effort=tau)
     ref = cfg.reference.sample(t)
     robot_state = RobotState(t, q, qdot, np.zeros(3))
     out = cfg.law.compute(model, robot_state, ref, cfg.gains, cfg.options, None)
@@ -445,24 +445,23 @@ def profile_costs() -> list[tuple[str, str, float]]:
                 convert.pose(t, sim_model.fk(q, "0"), topics.FRAME0), Clock(clock=convert.time_msg(t)))
 
     def encode_controller_messages() -> tuple[bytes, ...]:
-        return (encoder.encode(1, effort=out.tau), encoder.encode(1, ref.q, ref.qdot, ref.qddot),
-                encoder.encode(1, out.error, out.error_dot))
+        return (codec.encode(1, effort=out.tau), codec.encode(1, ref.q, ref.qdot, ref.qddot),
+                codec.encode(1, out.error, out.error_dot))
 
     side_messages, ctrl_messages = build_side_messages(), encode_controller_messages()
     rows: list[tuple[str, str, float]] = [
         ("sim", "Simulation.step (forward dynamics, integration)", _cost_us(lambda: sim.step(tau))),
-        ("sim", "decode the command (cdr.decode_joint_state + convert.joint_arrays)",
-         _cost_us(lambda: convert.joint_arrays(cdr.decode_joint_state(command_bytes), names, fields=("effort",)))),
-        ("sim", "encode /joint_states (cdr.JointStateEncoder)", _cost_us(lambda: encoder.encode(1, q, qdot, tau))),
+        ("sim", "decode the command (cdr.JointStateCodec.arrays)",
+         _cost_us(lambda: codec.arrays(command_bytes, fields=("effort",)))),
+        ("sim", "encode /joint_states (cdr.JointStateCodec)", _cost_us(lambda: codec.encode(1, q, qdot, tau))),
         ("sim", "build WrenchStamped, PoseStamped, Clock (convert.*, incl. h_e and fk)",
          _cost_us(build_side_messages)),
         ("sim", "serialize those 3 messages (rclpy CDR)",
          _cost_us(lambda: [serialize_message(m) for m in side_messages])),
-        ("controller", "decode the state (cdr.decode_joint_state + convert.joint_arrays)",
-         _cost_us(lambda: convert.joint_arrays(cdr.decode_joint_state(state_bytes), names))),
+        ("controller", "decode the state (cdr.JointStateCodec.arrays)", _cost_us(lambda: codec.arrays(state_bytes))),
         ("controller", f"reference.sample + {cfg.law.name}.compute",
          _cost_us(lambda: cfg.law.compute(model, robot_state, cfg.reference.sample(t), cfg.gains, cfg.options, None))),
-        ("controller", "encode command, reference, error (cdr.JointStateEncoder)", _cost_us(encode_controller_messages)),
+        ("controller", "encode command, reference, error (cdr.JointStateCodec)", _cost_us(encode_controller_messages)),
     ]
 
     with DomainLease() as domain_id:

@@ -113,7 +113,7 @@ class ControllerNode(Node):
         self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
         self.reference_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_REFERENCE)
         self.error_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ERROR)
-        self._encoders: dict[tuple[str, ...], cdr.JointStateEncoder] = {}
+        self._codecs: dict[tuple[str, ...], cdr.JointStateCodec] = {}
         topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state, raw=True)
         topics.stream_subscription(self, JointState, topics.REFERENCE_COMMAND, self._on_reference)
         self._wrench_sub: Any = None
@@ -184,12 +184,10 @@ class ControllerNode(Node):
     def _on_state(self, data: bytes) -> None:
         """A joint state, as CDR bytes (decoded here: cheaper than a message object)."""
         try:
-            msg = cdr.decode_joint_state(data)
-            a = convert.joint_arrays(msg, self.model.joint_names)
+            stamp, a = self._codec(tuple(self.model.joint_names)).arrays(data)
         except convert.MessageError as exc:
             self.get_logger().warning(f"ignored joint state: {exc}", throttle_duration_sec=1.0)
             return
-        stamp = msg.stamp_ns
         if stamp < self._last_stamp:   # the simulator was reset: wrenches "from the future" are stale
             self._wrenches = {k: v for k, v in self._wrenches.items() if k <= stamp}
         self._last_stamp = stamp
@@ -200,10 +198,10 @@ class ControllerNode(Node):
         self._control(stamp, a["position"], a["velocity"])
 
     # --- the control step ------------------------------------------------------
-    def _encoder(self, names: tuple[str, ...]) -> cdr.JointStateEncoder:
-        if names not in self._encoders:
-            self._encoders[names] = cdr.JointStateEncoder(names)
-        return self._encoders[names]
+    def _codec(self, names: tuple[str, ...]) -> cdr.JointStateCodec:
+        if names not in self._codecs:
+            self._codecs[names] = cdr.JointStateCodec(names)
+        return self._codecs[names]
 
     def _control(self, stamp: int, q: np.ndarray, qdot: np.ndarray) -> None:
         cfg = self.params.config
@@ -216,12 +214,12 @@ class ControllerNode(Node):
         out = cfg.law.compute(self.model, state, ref, cfg.gains, cfg.options, self.law_state)
         self.law_state = out.internal
         names = tuple(self.model.joint_names)
-        self.command_pub.publish(self._encoder(names).encode(stamp, effort=out.tau))
+        self.command_pub.publish(self._codec(names).encode(stamp, effort=out.tau))
         self.commands_sent += 1
         if self._state_throttle.due(stamp):
             axes = names if cfg.law.space == "joint" else ("x", "y", "z")
-            self.reference_pub.publish(self._encoder(names).encode(stamp, ref.q, ref.qdot, ref.qddot))
-            self.error_pub.publish(self._encoder(axes).encode(stamp, out.error, out.error_dot))
+            self.reference_pub.publish(self._codec(names).encode(stamp, ref.q, ref.qdot, ref.qddot))
+            self.error_pub.publish(self._codec(axes).encode(stamp, out.error, out.error_dot))
 
 
 def main(argv: list[str] | None = None) -> int:

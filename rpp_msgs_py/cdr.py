@@ -16,7 +16,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .convert import MessageError
+from .convert import MessageError, joint_arrays
 
 ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
@@ -46,17 +46,22 @@ def _string(text: str, offset: int) -> bytes:
     return _U32.pack(len(raw)) + raw + b"\x00" * (-(offset + 4 + len(raw)) % 4)
 
 
-class JointStateEncoder:
-    """Serializes JointStates with fixed joint names and frame: the bytes up to the
-    arrays are built once, per message only the stamp and the arrays are packed."""
+class JointStateCodec:
+    """JointStates of fixed joint names and frame. Encoding: the bytes up to the arrays
+    are built once, per message only the stamp and the arrays are packed. Decoding
+    (:meth:`arrays`): a message whose frame and names are byte-for-byte these is read
+    straight to arrays; any other goes through :func:`decode_joint_state` and
+    :func:`~rpp_msgs_py.convert.joint_arrays`, so the checks and errors are the same."""
 
     def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
+        self.names = tuple(names)
         body = _string(frame_id, 8)
         names_block = _U32.pack(len(names))
         for n in names:
             names_block += _string(n, 8 + len(body) + len(names_block))
         self._after_stamp = body + names_block
         self._offset = 8 + len(self._after_stamp)     # payload offset where the arrays start (4-aligned)
+        self._prefix_end = 4 + self._offset           # byte offset of the same point in the message
 
     def encode(self, stamp_ns: int, position: Sequence[float] | None = None,
                velocity: Sequence[float] | None = None, effort: Sequence[float] | None = None) -> bytes:
@@ -74,6 +79,53 @@ class JointStateEncoder:
             parts.append(_U32.pack(len(data) // 8) + b"\x00" * pad + data)
             offset += 4 + pad + len(data)
         return b"".join(parts)
+
+    def arrays(self, data: bytes, fields: Sequence[str] = ("position", "velocity"),
+               optional: Sequence[str] = ()) -> tuple[int, dict[str, np.ndarray | None]]:
+        """The stamp (ns) and the requested fields of a JointState with these joint names,
+        as :func:`~rpp_msgs_py.convert.joint_arrays` returns them; MessageError says why not."""
+        if data[:2] != ENCAPSULATION_CDR_LE[:2] or data[12:self._prefix_end] != self._after_stamp:
+            msg = decode_joint_state(data)
+            return msg.stamp_ns, joint_arrays(msg, self.names, fields, optional)
+        sec, nanosec = _STAMP.unpack_from(data, 4)
+        try:
+            values = dict(zip(_FIELDS, _read_arrays(memoryview(data)[4:], self._offset)))
+        except struct.error as exc:
+            raise MessageError(f"truncated JointState ({len(data)} bytes): {exc}") from None
+        n_joints = len(self.names)
+        out: dict[str, np.ndarray | None] = {}
+        for field, required in [(f, True) for f in fields] + [(f, False) for f in optional]:
+            v = values[field]
+            if v is None and not required:
+                out[field] = None
+                continue
+            size = 0 if v is None else v.size
+            if size != n_joints:
+                raise MessageError(f"{field} has {size} values for {n_joints} joints {list(self.names)}")
+            if v is None:             # zero joints, zero values
+                out[field] = np.zeros(0)
+                continue
+            if not np.isfinite(v).all():
+                raise MessageError(f"{field} is not finite: {v.tolist()}")
+            out[field] = v.copy()
+        return sec * 1_000_000_000 + nanosec, out
+
+
+def _read_arrays(payload: memoryview, offset: int) -> list[np.ndarray | None]:
+    """Views of the position, velocity and effort arrays starting at ``offset`` (None: empty)."""
+    arrays: list[np.ndarray | None] = []
+    for field in _FIELDS:
+        (n,) = _U32.unpack_from(payload, offset)
+        offset += 4
+        if not n:
+            arrays.append(None)
+            continue
+        offset += -offset % 8
+        if offset + 8 * n > len(payload):
+            raise MessageError(f"{field}: {n} values overrun the message")
+        arrays.append(np.frombuffer(payload, dtype="<f8", count=n, offset=offset))
+        offset += 8 * n
+    return arrays
 
 
 def _read_string(payload: memoryview, at: int) -> tuple[str, int]:
@@ -101,18 +153,7 @@ def decode_joint_state(data: bytes) -> JointStateData:
         for _ in range(count):
             name, offset = _read_string(payload, offset)
             names.append(name)
-        arrays = []
-        for field in _FIELDS:
-            (n,) = _U32.unpack_from(payload, offset)
-            offset += 4
-            if n:
-                offset += -offset % 8
-                if offset + 8 * n > len(payload):
-                    raise MessageError(f"{field}: {n} values overrun the message")
-                arrays.append(np.frombuffer(payload, dtype="<f8", count=n, offset=offset).copy())
-                offset += 8 * n
-            else:
-                arrays.append(_EMPTY)
+        arrays = [_EMPTY if a is None else a.copy() for a in _read_arrays(payload, offset)]
     except struct.error as exc:
         raise MessageError(f"truncated JointState ({len(data)} bytes): {exc}") from None
     except UnicodeDecodeError as exc:

@@ -133,7 +133,7 @@ class SimNode(Node):
         self.status_pub = self.create_publisher(String, topics.SIM_STATUS, topics.LATCHED_QOS)
         self.create_publisher(String, topics.ROBOT_DESCRIPTION, topics.LATCHED_QOS).publish(
             String(data=self.model.urdf))
-        self._state_encoder = cdr.JointStateEncoder(self.model.joint_names)
+        self._codec = cdr.JointStateCodec(self.model.joint_names)
         self.command_sub = topics.stream_subscription(self, JointState, topics.EFFORT_COMMAND, self._on_command,
                                                       raw=True)
         self.create_service(Trigger, "~/pause", self._srv_pause)
@@ -187,7 +187,7 @@ class SimNode(Node):
         # Joint states first: they are what the controller answers, on the critical path of
         # lockstep. A controller that needs h_e holds the state until its wrench arrives.
         stamp_ns = convert.sim_time_ns(t)
-        self.state_pub.publish(self._state_encoder.encode(stamp_ns, sim.q, sim.qdot, tau_applied))
+        self.state_pub.publish(self._codec.encode(stamp_ns, sim.q, sim.qdot, tau_applied))
         self._published_wall = time.monotonic()
         if self.throttles["contact_wrench"].due(stamp_ns):
             self.wrench_pub.publish(convert.wrench(t, sim.contact_wrench(), topics.FRAME0))
@@ -252,20 +252,21 @@ class SimNode(Node):
     def _on_command(self, data: bytes) -> None:
         """An effort command, as CDR bytes (decoded here: cheaper than a message object)."""
         try:
-            msg = cdr.decode_joint_state(data)
+            stamp_ns, arrays = self._codec.arrays(data, fields=("effort",))
+            tau = arrays["effort"]
         except convert.MessageError as exc:
-            self._drop("(undecodable)", str(exc))   # no stamp to answer: the state keeps waiting
-            return
-        try:
-            tau = convert.joint_arrays(msg, self.model.joint_names, fields=("effort",))["effort"]
-        except convert.MessageError as exc:
+            try:
+                stamp_ns = cdr.decode_joint_state(data).stamp_ns
+            except convert.MessageError:
+                self._drop("(undecodable)", str(exc))   # no stamp to answer: the state keeps waiting
+                return
             tau = None
-            self._drop(f"stamped {msg.stamp_ns} ns", str(exc))
+            self._drop(f"stamped {stamp_ns} ns", str(exc))
         if self.mode == "realtime":
             if tau is not None:
                 self._last_command, self._last_command_wall = tau, time.monotonic()
             return
-        if msg.stamp_ns != self._awaiting_ns:
+        if stamp_ns != self._awaiting_ns:
             return   # stale: it answers an earlier state (e.g. before a reset)
         tau = self._safe_torque() if tau is None else tau
         if self.status == "paused":

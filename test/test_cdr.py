@@ -9,7 +9,7 @@ import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from rpp_msgs_py.cdr import JointStateEncoder, decode_joint_state
+from rpp_msgs_py.cdr import JointStateCodec, decode_joint_state
 from rpp_msgs_py.convert import MessageError
 
 CASES = [(("theta1", "d2", "d3"), ""), (("a",), "ab"), (("abcd", "", "x" * 7), "frame0"), ((), ""),
@@ -29,7 +29,7 @@ def _message(stamp_ns: int, names, frame: str, arrays) -> JointState:
 @pytest.mark.parametrize("names,frame", CASES)
 def test_both_directions_agree_with_rclpy(names, frame):
     rng = np.random.default_rng(len(names))
-    encoder = JointStateEncoder(names, frame)
+    encoder = JointStateCodec(names, frame)
     for sizes in itertools.product([None, 1, 3], repeat=3):
         arrays = [None if n is None else rng.standard_normal(n) for n in sizes]
         stamp = int(rng.integers(0, 2**40))
@@ -46,9 +46,28 @@ def test_both_directions_agree_with_rclpy(names, frame):
 
 
 def test_malformed_bytes_raise_message_error_saying_why():
-    good = JointStateEncoder(("theta1", "d2", "d3")).encode(5, effort=[1.0, 2.0, 3.0])
+    good = JointStateCodec(("theta1", "d2", "d3")).encode(5, effort=[1.0, 2.0, 3.0])
     for data, why in ((b"", "encapsulation"), (b"\x00\x00\x00\x00" + good[4:], "encapsulation"),
                       (good[:30], "string of length 7 at byte 20 overruns"), (good[:-8], "effort: 3 values overrun"),
                       (good[:10], "truncated"), (good[:20] + b"\xff\xff\xff\x7f" + good[24:], "joint names cannot fit")):
         with pytest.raises(MessageError, match=why):
             decode_joint_state(data)
+
+
+def test_codec_arrays_agree_with_joint_arrays_on_both_paths():
+    names = ("theta1", "d2", "d3")
+    codec = JointStateCodec(names)
+    q, qdot = np.array([0.1, -0.2, 0.3]), np.array([1.0, 2.0, -3.0])
+    fast = codec.arrays(codec.encode(7_000_001, q, qdot))                    # names and frame as the codec's
+    slow = codec.arrays(JointStateCodec(names, "frame0").encode(7_000_001, q, qdot))   # another frame
+    for stamp, arrays in (fast, slow):
+        assert stamp == 7_000_001 and np.array_equal(arrays["position"], q) and np.array_equal(arrays["velocity"], qdot)
+    stamp, arrays = codec.arrays(codec.encode(3, effort=q), fields=("effort",), optional=("position",))
+    assert np.array_equal(arrays["effort"], q) and arrays["position"] is None
+    for data, why in ((codec.encode(3, [0.0, float("nan"), 0.0], qdot), "position is not finite"),
+                      (codec.encode(3, q[:2], qdot), "position has 2 values for 3 joints"),
+                      (codec.encode(3, q), "velocity has 0 values"),
+                      (JointStateCodec(("a", "b", "c")).encode(3, q, qdot), "joint names"),
+                      (codec.encode(3, q, qdot)[:-12], "velocity: 3 values overrun")):
+        with pytest.raises(MessageError, match=why):
+            codec.arrays(data)

@@ -93,7 +93,9 @@ def test_live_switch_is_bumpless_and_uses_the_new_law(rpp_harness):
     matching = [phases_matching(k) for k in range(3000)]
     s2 = next(k for k, m in enumerate(matching) if m == {2})   # new target under inverse dynamics
     s3 = next(k for k, m in enumerate(matching) if m == {3})   # back to PD, mid-transient
-    assert 2200 <= s2 < 2300 and 2500 <= s3 < 2600
+    # Each change lands after the sim time it was sent at, within the service round trip
+    # (how many steps that is depends on how fast the loop runs).
+    assert 2200 <= s2 < 2500 <= s3 < 2900
     expected = [0] * 2000 + [1] * (s2 - 2000) + [2] * (s3 - s2) + [3] * (3000 - s3)
     assert all(e in m for e, m in zip(expected, matching))
     # At rest both laws command g(q): the switch to inverse dynamics leaves no step in the torque.
