@@ -60,7 +60,7 @@ WARMUP_ROUND_TRIPS = 200
 STALL_TIMEOUT_S = 15.0
 #: Rates are the best of a few runs: other work on the machine only ever lowers them.
 PING_PONG_RUNS = 3
-LOCKSTEP_RUNS = 2
+LOCKSTEP_RUNS = 3    # as many as (a): the best of each
 VARIANT_RUNS = 2
 #: How both sides spin: ``executor``: rclpy's SingleThreadedExecutor with the node added
 #: once (the pinger) and rclpy.spin (the echo): plain rclpy, the baseline (a);
