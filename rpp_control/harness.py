@@ -132,8 +132,12 @@ def _stamps(messages: list) -> np.ndarray:
 def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
     """The numeric topics of a run's bag as arrays: for the JointState topics t (sim
     time of the header stamp), position, velocity, effort (N x 3); for the contact
-    wrench t and force (N x 3)."""
-    messages = read_bag(bag)
+    wrench t and force (N x 3). A bag that cannot be read (cut short, or written over by
+    another run) raises RunError naming it."""
+    try:
+        messages = read_bag(bag)
+    except Exception as exc:   # mcap, struct and decoding errors alike: the bag is the problem
+        raise RunError(f"cannot read the bag {bag}: {type(exc).__name__}: {exc}") from exc
     out: dict[str, dict[str, np.ndarray]] = {}
     for topic, key in JOINT_SIGNALS.items():
         rows = [m for _, m in messages.get(topic, [])]

@@ -719,3 +719,13 @@ def test_writer_rejects_what_would_break_the_checklist(tmp_path: Path, case: str
         actions[case]()
     bag.close()
     assert [m for _, m in read_bag(tmp_path / "bag.mcap")["/a"]] == [deserialize_message(data, String)]
+
+
+def test_an_unreadable_run_bag_is_a_run_error_naming_the_file(tmp_path):
+    from rpp_control.harness import RunError, load_signals
+
+    for name, content in (("empty.mcap", b""), ("garbage.mcap", b"\x89MCAP0\r\n" + bytes(range(256)) * 4)):
+        path = tmp_path / name
+        path.write_bytes(content)
+        with pytest.raises(RunError, match=re.escape(f"cannot read the bag {path}: ")):
+            load_signals(path)
