@@ -84,20 +84,10 @@ def _stamp(k: int) -> Any:
 
 
 def _spin_forever(node: Any, style: str) -> int:
-    """rclpy.spin(node) (on a StreamExecutor for the ``stream`` style) until SIGINT, then
-    clean up as the project's nodes do."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    """Spin (on a StreamExecutor for the ``stream`` style) until SIGINT, as the project's nodes do."""
+    from rpp_msgs_py.executor import StreamExecutor, spin_until_shutdown
 
-    from rpp_msgs_py.executor import StreamExecutor
-
-    try:
-        rclpy.spin(node, executor=StreamExecutor() if style == "stream" else None)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_shutdown(node, StreamExecutor() if style == "stream" else None)
     return 0
 
 

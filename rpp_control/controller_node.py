@@ -25,12 +25,11 @@ from typing import Any, Mapping
 import numpy as np
 import rclpy
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from rpp_msgs_py import cdr, convert, topics
-from rpp_msgs_py.executor import StreamExecutor
+from rpp_msgs_py.executor import StreamExecutor, spin_until_shutdown
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 from rpp_sim.description import RppParameters
 from rpp_sim.model import RppModel
@@ -113,7 +112,9 @@ class ControllerNode(Node):
         self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
         self.reference_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_REFERENCE)
         self.error_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ERROR)
-        self._codecs: dict[tuple[str, ...], cdr.JointStateCodec] = {}
+        # State, command and reference are per joint; the error is per joint or per frame-0 axis.
+        self._joint_codec = cdr.JointStateCodec(self.model.joint_names)
+        self._error_codecs = {"joint": self._joint_codec, "operational": cdr.JointStateCodec(("x", "y", "z"))}
         topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state, raw=True)
         topics.stream_subscription(self, JointState, topics.REFERENCE_COMMAND, self._on_reference)
         self._wrench_sub: Any = None
@@ -184,7 +185,7 @@ class ControllerNode(Node):
     def _on_state(self, data: bytes) -> None:
         """A joint state, as CDR bytes (decoded here: cheaper than a message object)."""
         try:
-            stamp, a = self._codec(tuple(self.model.joint_names)).arrays(data)
+            stamp, a = self._joint_codec.arrays(data)
         except convert.MessageError as exc:
             self.get_logger().warning(f"ignored joint state: {exc}", throttle_duration_sec=1.0)
             return
@@ -198,11 +199,6 @@ class ControllerNode(Node):
         self._control(stamp, a["position"], a["velocity"])
 
     # --- the control step ------------------------------------------------------
-    def _codec(self, names: tuple[str, ...]) -> cdr.JointStateCodec:
-        if names not in self._codecs:
-            self._codecs[names] = cdr.JointStateCodec(names)
-        return self._codecs[names]
-
     def _control(self, stamp: int, q: np.ndarray, qdot: np.ndarray) -> None:
         cfg = self.params.config
         t = stamp * 1e-9
@@ -213,25 +209,16 @@ class ControllerNode(Node):
         ref = self._topic_reference if cfg.reference is None else cfg.reference.sample(t)
         out = cfg.law.compute(self.model, state, ref, cfg.gains, cfg.options, self.law_state)
         self.law_state = out.internal
-        names = tuple(self.model.joint_names)
-        self.command_pub.publish(self._codec(names).encode(stamp, effort=out.tau))
+        self.command_pub.publish(self._joint_codec.encode(stamp, effort=out.tau))
         self.commands_sent += 1
         if self._state_throttle.due(stamp):
-            axes = names if cfg.law.space == "joint" else ("x", "y", "z")
-            self.reference_pub.publish(self._codec(names).encode(stamp, ref.q, ref.qdot, ref.qddot))
-            self.error_pub.publish(self._codec(axes).encode(stamp, out.error, out.error_dot))
+            self.reference_pub.publish(self._joint_codec.encode(stamp, ref.q, ref.qdot, ref.qddot))
+            self.error_pub.publish(self._error_codecs[cfg.law.space].encode(stamp, out.error, out.error_dot))
 
 
 def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=argv)
-    node = ControllerNode()
-    try:
-        rclpy.spin(node, executor=StreamExecutor())
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_shutdown(ControllerNode(), StreamExecutor())
     return 0
 
 

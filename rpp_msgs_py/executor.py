@@ -23,6 +23,7 @@ from typing import Any
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
 from rclpy.subscription import Subscription
 
 #: The most messages taken from one subscription in one turn (then the others get a go).
@@ -147,3 +148,17 @@ class StreamExecutor(SingleThreadedExecutor):
                 if not self._context.ok():
                     raise ExternalShutdownException() from None
                 raise
+
+
+def spin_until_shutdown(node: Node, executor: SingleThreadedExecutor | None = None) -> None:
+    """A node's main loop: spin it (on ``executor``, default rclpy's global one) until
+    SIGINT or an external shutdown, then destroy it and shut rclpy down."""
+    import rclpy
+
+    try:
+        rclpy.spin(node, executor=executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
