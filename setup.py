@@ -10,6 +10,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=["rpp_control", "rpp_sim", "rpp_msgs_py"],
+    package_data={"rpp_msgs_py": ["fastdds_profiles.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -18,7 +19,7 @@ setup(
     ],
     install_requires=["setuptools", "numpy", "scipy", "pyyaml", "pin", "mcap", "mcap-ros2-support"],
     extras_require={"test": ["pytest", "rosbags"]},
-    zip_safe=True,
+    zip_safe=False,
     maintainer="rpp_control maintainers",
     maintainer_email="maintainers@rpp-control.invalid",
     description="Control stack for a 3-DoF RPP manipulator on ROS 2 Jazzy",

@@ -9,7 +9,9 @@ One run on one machine prints:
     SingleThreadedExecutor to which its node is added once): the middleware's limit;
 (b) steps per second of the lockstep loop, simulator + controller + recorder as
     separate processes started by :class:`rpp_control.harness.Harness`
-    (``processes=True``). The reported rate is taken from the bag: (steps - 1) over
+    (``processes=True``), the nodes with their default parameters (so rpp_sim and
+    rpp_controller spin on a StreamExecutor polling 1 ms before sleeping,
+    ``busy_wait``). The reported rate is taken from the bag: (steps - 1) over
     the span of the DDS source timestamps (``publish_time``) of /joint_states, i.e.
     measured on the simulator's side, whatever the harness counts in its ``wall_time``
     (start-up once included; now from the simulator's resume to its last status, as
@@ -18,10 +20,14 @@ One run on one machine prints:
 (c) steps per second of the same loop without DDS: ``Simulation.step`` and the law's
     ``compute`` (with the reference sample) called in a plain Python loop;
 
-and b/a against the goal b/a >= 0.6. Below the goal it adds a profile hint: the cost
+and b/a against the goal b/a >= 0.6. (a) and (b) are the best of 3 runs each, the runs
+alternating so that both meet the same spells of a noisy machine. Every process loads
+the project's Fast DDS profile (:data:`rpp_msgs_py.dds.FASTDDS_PROFILES`).
+
+Below the goal, or with ``--profile``, it adds a profile hint: the cost
 per step of each piece of the simulator's and controller's work, timed in this
 process on the real nodes and the core they call, and ping-pong variants that
-isolate the executor style and the recorder.
+isolate the executor style and the recorder, and (b) without ``busy_wait``.
 
 Run: ``python bench/bench_graph.py [--steps N]`` (about a minute at the default N).
 Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in a leased
@@ -49,7 +55,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from rpp_msgs_py.dds import DomainLease, localhost_env  # noqa: E402
+from rpp_msgs_py.dds import PROFILES_VARIABLE, DomainLease, configure_middleware, localhost_env  # noqa: E402
+
+configure_middleware()   # the project's Fast DDS profile here too, as in every process of (a) and (b)
 
 SCENARIO = "exp1_joint_pd_step"
 GOAL_RATIO = 0.6
@@ -59,12 +67,13 @@ JOINT_NAMES = ("theta1", "d2", "d3")
 WARMUP_ROUND_TRIPS = 200
 STALL_TIMEOUT_S = 15.0
 #: Rates are the best of a few runs: other work on the machine only ever lowers them.
-PING_PONG_RUNS = 3
-LOCKSTEP_RUNS = 3    # as many as (a): the best of each
+#: (a) and (b) runs alternate, so that both see the same spells of a noisy machine.
+REPEATS = 3
 VARIANT_RUNS = 2
 #: How both sides spin: ``executor``: rclpy's SingleThreadedExecutor with the node added
 #: once (the pinger) and rclpy.spin (the echo): plain rclpy, the baseline (a);
-#: ``stream``: :class:`rpp_msgs_py.executor.StreamExecutor` on both sides, as rpp_sim and
+#: ``stream``: :class:`rpp_msgs_py.executor.StreamExecutor` on both sides with the nodes'
+#: default ``busy_wait``, as rpp_sim and
 #: rpp_controller spin. (rclpy.experimental.EventsExecutor, rclpy 7.1.6 here, delivers
 #: nothing when spun with spin() and ignores SIGINT, so it is not offered.)
 STYLES = ("executor", "stream")
@@ -85,9 +94,9 @@ def _stamp(k: int) -> Any:
 
 def _spin_forever(node: Any, style: str) -> int:
     """Spin (on a StreamExecutor for the ``stream`` style) until SIGINT, as the project's nodes do."""
-    from rpp_msgs_py.executor import StreamExecutor, spin_until_shutdown
+    from rpp_msgs_py.executor import DEFAULT_BUSY_WAIT_S, StreamExecutor, spin_until_shutdown
 
-    spin_until_shutdown(node, StreamExecutor() if style == "stream" else None)
+    spin_until_shutdown(node, StreamExecutor(busy_wait=DEFAULT_BUSY_WAIT_S) if style == "stream" else None)
     return 0
 
 
@@ -135,7 +144,7 @@ def role_ping(style: str, shape: str, round_trips: int, min_readers: int) -> int
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
-    from rpp_msgs_py.executor import StreamExecutor
+    from rpp_msgs_py.executor import DEFAULT_BUSY_WAIT_S, StreamExecutor
     from rpp_msgs_py.topics import STREAM_QOS
 
     rclpy.init()
@@ -177,7 +186,8 @@ def role_ping(style: str, shape: str, round_trips: int, min_readers: int) -> int
         send(k)
 
     sub = node.create_subscription(JointState, PONG_TOPIC, on_pong, STREAM_QOS)
-    executor = (StreamExecutor if style == "stream" else SingleThreadedExecutor)(context=node.context)
+    executor = (StreamExecutor(context=node.context, busy_wait=DEFAULT_BUSY_WAIT_S) if style == "stream"
+                else SingleThreadedExecutor(context=node.context))
     executor.add_node(node)
 
     def spin() -> None:
@@ -256,16 +266,19 @@ def ping_pong(round_trips: int, style: str = "executor", shape: str = "bare", wi
 
 
 # --- (b) the lockstep loop over DDS ------------------------------------------------
-def lockstep_rate(steps: int) -> dict[str, Any]:
-    """Run the scenario for ``steps`` steps with each node its own process; the stepping
-    rate from the bag (publish_time and log_time spans of /joint_states) and steps over
-    the harness's ``wall_time``."""
+def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Run the scenario for ``steps`` steps with each node its own process (``overrides``:
+    parameters per node on top of the scenario's); the stepping rate from the bag
+    (publish_time and log_time spans of /joint_states) and steps over the harness's
+    ``wall_time``."""
     from mcap.reader import make_reader
 
     from rpp_control.harness import Harness
     from rpp_control.scenario import Scenario
 
     scenario = Scenario.load(SCENARIO)
+    for node, values in (overrides or {}).items():
+        scenario.parameters.setdefault(node, {}).update(values)
     dt = float(scenario.parameters["rpp_sim"].get("dt", 1e-3))
     with Harness() as harness:
         result = harness.run(scenario, duration=steps * dt, processes=True, timeout=300.0)
@@ -411,6 +424,7 @@ def profile_costs() -> list[tuple[str, str, float]]:
     delivery), the real nodes' callbacks and executor turns."""
     import rclpy
     from rclpy.serialization import serialize_message
+    from geometry_msgs.msg import WrenchStamped
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
@@ -430,9 +444,13 @@ def profile_costs() -> list[tuple[str, str, float]]:
     robot_state = RobotState(t, q, qdot, np.zeros(3))
     out = cfg.law.compute(model, robot_state, ref, cfg.gains, cfg.options, None)
 
+    wrench_codec = cdr.WrenchStampedCodec(topics.FRAME0)
+
+    def encode_sim_messages() -> tuple[bytes, bytes]:
+        return codec.encode(1, q, qdot, tau), wrench_codec.encode(1, sim.contact_wrench())
+
     def build_side_messages() -> tuple[Any, ...]:
-        return (convert.wrench(t, sim.contact_wrench(), topics.FRAME0),
-                convert.pose(t, sim_model.fk(q, "0"), topics.FRAME0), Clock(clock=convert.time_msg(t)))
+        return convert.pose(t, sim_model.fk(q, "0"), topics.FRAME0), Clock(clock=convert.time_msg(t))
 
     def encode_controller_messages() -> tuple[bytes, ...]:
         return (codec.encode(1, effort=out.tau), codec.encode(1, ref.q, ref.qdot, ref.qddot),
@@ -443,10 +461,9 @@ def profile_costs() -> list[tuple[str, str, float]]:
         ("sim", "Simulation.step (forward dynamics, integration)", _cost_us(lambda: sim.step(tau))),
         ("sim", "decode the command (cdr.JointStateCodec.arrays)",
          _cost_us(lambda: codec.arrays(command_bytes, fields=("effort",)))),
-        ("sim", "encode /joint_states (cdr.JointStateCodec)", _cost_us(lambda: codec.encode(1, q, qdot, tau))),
-        ("sim", "build WrenchStamped, PoseStamped, Clock (convert.*, incl. h_e and fk)",
-         _cost_us(build_side_messages)),
-        ("sim", "serialize those 3 messages (rclpy CDR)",
+        ("sim", "encode /joint_states and the wrench (cdr codecs, incl. h_e)", _cost_us(encode_sim_messages)),
+        ("sim", "build PoseStamped, Clock (convert.*, incl. fk; 100 Hz by default)", _cost_us(build_side_messages)),
+        ("sim", "serialize those 2 messages (rclpy CDR)",
          _cost_us(lambda: [serialize_message(m) for m in side_messages])),
         ("controller", "decode the state (cdr.JointStateCodec.arrays)", _cost_us(lambda: codec.arrays(state_bytes))),
         ("controller", f"reference.sample + {cfg.law.name}.compute",
@@ -459,11 +476,13 @@ def profile_costs() -> list[tuple[str, str, float]]:
         rclpy.init(context=context, domain_id=domain_id)
         try:
             node = rclpy.create_node("bench_publish", context=context)
-            sim_pubs = [node.create_publisher(JointState, "/bench/unread_state", topics.STREAM_QOS)] + [
+            sim_messages = (*encode_sim_messages(), *side_messages)
+            sim_pubs = [node.create_publisher(JointState, "/bench/unread_state", topics.STREAM_QOS),
+                        node.create_publisher(WrenchStamped, "/bench/unread_wrench", topics.STREAM_QOS)] + [
                 node.create_publisher(type(m), f"/bench/unread_{i}", topics.STREAM_QOS) for i, m in enumerate(side_messages)]
             ctrl_pubs = [node.create_publisher(JointState, f"/bench/unread_ctrl_{i}", topics.STREAM_QOS) for i in range(3)]
-            rows.append(("sim", "publish /joint_states bytes + those 3 (no reader: rmw write)",
-                         _cost_us(lambda: [p.publish(m) for p, m in zip(sim_pubs, (state_bytes, *side_messages))])))
+            rows.append(("sim", "publish those 2 bytes + 2 messages (no reader: rmw write)",
+                         _cost_us(lambda: [p.publish(m) for p, m in zip(sim_pubs, sim_messages)])))
             rows.append(("controller", "publish those 3 bytes (no reader: rmw write)",
                          _cost_us(lambda: [p.publish(m) for p, m in zip(ctrl_pubs, ctrl_messages)])))
             node.destroy_node()
@@ -579,6 +598,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=2000,
                         help="lockstep steps of (b), plain-loop steps of (c) and ping-pong round trips of (a)")
     parser.add_argument("--no-profile", action="store_true", help="skip the profile hint even below the goal")
+    parser.add_argument("--profile", action="store_true", help="print the profile hint even above the goal")
     parser.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
     parser.add_argument("--style", choices=STYLES, default="executor", help=argparse.SUPPRESS)
     parser.add_argument("--shape", choices=SHAPES, default="bare", help=argparse.SUPPRESS)
@@ -599,17 +619,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bench_graph: {platform.node()}, {os.cpu_count()} CPUs (load average {load:.2f} at start), "
           f"Python {platform.python_version()}, RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')}, "
           f"pinocchio {pinocchio.__version__}; scenario {SCENARIO}, {args.steps} steps / round trips")
-    runs = [ping_pong(args.steps) for _ in range(PING_PONG_RUNS)]
+    runs, lockstep_runs = [], []
+    for _ in range(REPEATS):   # alternating: both see the same spells of machine noise
+        runs.append(ping_pong(args.steps))
+        lockstep_runs.append(lockstep_rate(args.steps))
     a = max(runs)
     print(f"(a) bare rclpy ping-pong, 2 processes, JointState <-> JointState, STREAM_QOS: "
-          f"{a:9.0f} round trips/s  ({1e6 / a:7.1f} us each; best of {PING_PONG_RUNS}: "
+          f"{a:9.0f} round trips/s  ({1e6 / a:7.1f} us each; best of {REPEATS}: "
           f"{', '.join(f'{r:.0f}' for r in runs)})")
-    lockstep_runs = [lockstep_rate(args.steps) for _ in range(LOCKSTEP_RUNS)]
     b = max(lockstep_runs, key=lambda r: r["publish_rate"])
     b_runs = ", ".join(f"{r['publish_rate']:.0f}" for r in lockstep_runs)
     print(f"(b) lockstep loop, rpp_sim + rpp_controller + rpp_recorder processes:       "
           f"{b['publish_rate']:9.0f} steps/s        ({1e6 / b['publish_rate']:7.1f} us each; best of "
-          f"{LOCKSTEP_RUNS}: {b_runs})")
+          f"{REPEATS}, alternating with (a): {b_runs})")
     print(f"    reported: (steps - 1) / span of /joint_states publish_time (sim side) in the bag; for that run "
           f"the log_time span gives {b['log_rate']:.0f} steps/s, steps / harness wall_time ({b['wall_time']:.2f} s) "
           f"{b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
@@ -622,7 +644,7 @@ def main(argv: list[str] | None = None) -> int:
     verdict = "meets" if ratio >= GOAL_RATIO else "BELOW"
     print(f"b/a = {ratio:.3f}   (goal b/a >= {GOAL_RATIO}: {verdict} the goal);  c/b = {c / b['publish_rate']:.1f}")
 
-    if ratio < GOAL_RATIO and not args.no_profile:
+    if args.profile or (ratio < GOAL_RATIO and not args.no_profile):
         print_profile_hint(args.steps, a, b["publish_rate"])
     print(f"total bench time {time.monotonic() - started:.1f} s (load average now {os.getloadavg()[0]:.2f}: "
           f"other work on the machine lowers every rate)")
@@ -655,6 +677,13 @@ def print_profile_hint(steps: int, a: float, b: float) -> None:
           f"pushed to its peer and to the recorder) and CPU contention of 3 processes on {os.cpu_count()} CPUs")
     n = max(1000, steps // 2)
     print(f"  variants (best of {VARIANT_RUNS}; (b) variant {steps} steps, (a) variants {n} round trips):")
+    try:
+        no_busy_wait = {"rpp_sim": {"busy_wait": 0.0}, "rpp_controller": {"busy_wait": 0.0}}
+        rate = max(lockstep_rate(steps, no_busy_wait)["publish_rate"] for _ in range(VARIANT_RUNS))
+        print(f"  variant of (b): {'busy_wait = 0 (the nodes sleep at once)':61s} {rate:7.0f} steps/s       "
+              f"({1e6 / rate:6.1f} us, {rate / a:.2f} x a)")
+    except RuntimeError as exc:
+        print(f"  variant of (b) with busy_wait = 0: failed ({exc})")
     try:
         rate = max(lockstep_rate_without_recorder(steps) for _ in range(VARIANT_RUNS))
         print(f"  variant of (b): {'rpp_sim + rpp_controller only, no recorder':61s} {rate:7.0f} steps/s       "

@@ -28,8 +28,8 @@ from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from rpp_msgs_py import cdr, convert, topics
-from rpp_msgs_py.executor import StreamExecutor, spin_until_shutdown
+from rpp_msgs_py import cdr, convert, dds, topics
+from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec, spin_until_shutdown
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 from rpp_sim.description import RppParameters
 from rpp_sim.model import RppModel
@@ -53,6 +53,7 @@ def parameter_specs() -> list[ParamSpec]:
         float_spec("state_publish_rate", 100.0, f"messages per second of sim time on {topics.CONTROLLER_REFERENCE} "
                    f"and {topics.CONTROLLER_ERROR} (0: one per state; {topics.EFFORT_COMMAND} always answers every "
                    "state)", minimum=0.0, maximum=1e6),
+        busy_wait_spec("the next state"),
         ParamSpec("reference.type", "str", "step", "reference generator", choices=REFERENCE_TYPES),
         floats_spec("reference.q_initial", (0.0, 0.0, 0.0), "step: q_d before t_step", length=3),
         floats_spec("reference.q_final", (0.0, 0.0, 0.0), "step: q_d from t_step on", length=3),
@@ -217,8 +218,10 @@ class ControllerNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
+    dds.configure_middleware()
     rclpy.init(args=argv)
-    spin_until_shutdown(ControllerNode(), StreamExecutor())
+    node = ControllerNode()
+    spin_until_shutdown(node, StreamExecutor(busy_wait=node.params.values["busy_wait"]))
     return 0
 
 

@@ -44,7 +44,7 @@ from std_srvs.srv import Trigger
 
 from rpp_msgs_py import topics
 from rpp_msgs_py.bag import read_bag
-from rpp_msgs_py.dds import DomainLease, localhost_env, restrict_to_localhost
+from rpp_msgs_py.dds import DomainLease, configure_middleware, localhost_env
 from rpp_msgs_py.executor import StreamExecutor
 
 from .scenario import Scenario
@@ -307,6 +307,7 @@ class LiveRun:
             deadline = time.monotonic() + 10.0
             while recorder.message_counts().get(topics.JOINT_STATES, 0) < steps and time.monotonic() < deadline:
                 self.executor.spin_once(timeout_sec=0.01)
+            recorder.take_all()   # e.g. the controller's last error, published after the last command
         self.close()
         return RunResult(self.scenario, self.bag, dict(self.status), wall, load_signals(self.bag))
 
@@ -354,7 +355,7 @@ class Harness:
     """Owns a leased ROS domain (localhost-only discovery) and an rclpy context for runs."""
 
     def __init__(self, workdir: str | Path | None = None) -> None:
-        restrict_to_localhost()
+        configure_middleware()
         self._lease = DomainLease()
         self.domain_id = self._lease.acquire()
         self._tmp = tempfile.TemporaryDirectory(prefix="rpp_run_") if workdir is None else None

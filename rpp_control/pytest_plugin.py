@@ -17,11 +17,11 @@ from typing import Iterator
 import pytest
 import rclpy
 
-from rpp_msgs_py.dds import DomainLease, restrict_to_localhost
+from rpp_msgs_py.dds import DomainLease, configure_middleware
 
 from .harness import Harness
 
-restrict_to_localhost()
+configure_middleware()
 
 
 @pytest.fixture

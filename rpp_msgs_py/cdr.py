@@ -1,7 +1,8 @@
-"""sensor_msgs/JointState as CDR bytes, without rosidl message objects.
+"""sensor_msgs/JointState and geometry_msgs/WrenchStamped as CDR bytes, without rosidl
+message objects.
 
-The 1 kHz loop's two hot messages (``/joint_states`` and ``/rpp/effort_command``) are
-published as serialized bytes (``Publisher.publish(bytes)``) and taken raw
+The 1 kHz loop's hot messages (``/joint_states``, ``/rpp/effort_command`` and
+``/rpp/contact_wrench``) are published as serialized bytes (``Publisher.publish(bytes)``) and taken raw
 (``raw=True`` subscriptions): building a Python message, converting it to C and
 serializing it costs more than the arithmetic of a step. The layout is the one
 rmw_fastrtps writes (XCDR1, little endian, ``00 01 00 00`` encapsulation; primitives
@@ -21,6 +22,7 @@ from .convert import MessageError, joint_arrays
 ENCAPSULATION_CDR_LE = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
 _STAMP = struct.Struct("<iI")
+_WRENCH = struct.Struct("<6d")
 _FIELDS = ("position", "velocity", "effort")
 _EMPTY = np.zeros(0)
 _EMPTY.flags.writeable = False
@@ -109,6 +111,25 @@ class JointStateCodec:
                 raise MessageError(f"{field} is not finite: {v.tolist()}")
             out[field] = v.copy()
         return sec * 1_000_000_000 + nanosec, out
+
+
+class WrenchStampedCodec:
+    """WrenchStamped messages of a fixed frame: the bytes between the stamp and the six
+    float64 (frame string, padding to 8) are built once; per message only the stamp,
+    the force and the torque are packed."""
+
+    def __init__(self, frame_id: str) -> None:
+        after_stamp = _string(frame_id, 8)
+        self._after_stamp = after_stamp + b"\x00" * (-(8 + len(after_stamp)) % 8)
+
+    def encode(self, stamp_ns: int, force: Sequence[float],
+               torque: Sequence[float] = (0.0, 0.0, 0.0)) -> bytes:
+        """The CDR bytes of the WrenchStamped (force and torque: 3 values each)."""
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        fx, fy, fz = force
+        tx, ty, tz = torque
+        return b"".join((ENCAPSULATION_CDR_LE, _STAMP.pack(sec, nanosec), self._after_stamp,
+                         _WRENCH.pack(fx, fy, fz, tx, ty, tz)))
 
 
 def _read_arrays(payload: memoryview, offset: int) -> list[np.ndarray | None]:

@@ -73,14 +73,6 @@ def joint_arrays(msg: JointState, names: Sequence[str], fields: Sequence[str] = 
     return out
 
 
-def wrench(t: float, force: Array, frame_id: str) -> WrenchStamped:
-    msg = WrenchStamped()
-    msg.header.stamp = time_msg(t)
-    msg.header.frame_id = frame_id
-    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = (float(v) for v in force)
-    return msg
-
-
 def wrench_force(msg: WrenchStamped) -> Array:
     f = msg.wrench.force
     return np.array([f.x, f.y, f.z])

@@ -1,10 +1,14 @@
-"""Keeping DDS on this machine and runs apart from each other.
+"""Keeping DDS on this machine and runs apart from each other, and the middleware's settings.
 
 Every process the project starts (tests, CI, ``rpp run``, benchmarks) runs with
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS domain id of its own, leased
 here through an exclusive file lock so that parallel test workers and concurrent
 runs never share a domain. A user who wants several hosts sets the variables
 themselves and passes ``--domain-id``/``--discovery-range``.
+
+The project's processes also load :data:`FASTDDS_PROFILES` (one writer timing that
+saves the 1 kHz streams a wake-up per sample; see the file) unless the user points
+``FASTRTPS_DEFAULT_PROFILES_FILE`` at a profile of their own.
 """
 
 from __future__ import annotations
@@ -18,23 +22,29 @@ from pathlib import Path
 #: ranges on Linux; 0 (the default everybody else uses) is left alone.
 LEASE_RANGE = range(30, 101)
 _LOCK_DIR = Path(tempfile.gettempdir()) / "rpp_control_domains"
+#: The project's Fast DDS XML profile, and the variable Fast DDS 2.x (Jazzy) reads it from.
+FASTDDS_PROFILES = Path(__file__).resolve().with_name("fastdds_profiles.xml")
+PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
 
 
 def localhost_env(domain_id: int, base: dict[str, str] | None = None) -> dict[str, str]:
     """An environment for a child process: ``base`` (default: this one) with
-    discovery restricted to localhost and the given domain id."""
+    discovery restricted to localhost, the given domain id and, unless ``base`` names
+    one, the project's Fast DDS profile."""
     env = dict(os.environ if base is None else base)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(int(domain_id))
     env.pop("ROS_STATIC_PEERS", None)
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault(PROFILES_VARIABLE, str(FASTDDS_PROFILES))
     return env
 
 
-def restrict_to_localhost() -> None:
-    """Set localhost-only discovery in this process before rclpy is initialised,
-    unless the user chose a range explicitly."""
+def configure_middleware() -> None:
+    """Before rclpy is initialised in this process: localhost-only discovery and the
+    project's Fast DDS profile, each unless the user set it explicitly."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault(PROFILES_VARIABLE, str(FASTDDS_PROFILES))
 
 
 class DomainLease:

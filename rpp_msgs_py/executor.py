@@ -11,11 +11,18 @@ seconds while messages flow, and the executor falls back to standard turns when 
 stop. Callbacks run one at a time in the spinning thread, exactly as on a
 SingleThreadedExecutor; only the delay of non-subscription work changes while a stream
 flows (at most ``service_period`` plus one callback).
+
+With ``busy_wait`` > 0 the lane first polls its subscriptions for that long before it
+sleeps in the wait set. In a lockstep loop the answer usually comes within a few hundred
+microseconds; a thread that slept for it must be woken by the middleware's receive
+thread, and that wake-up costs tens of microseconds (more on virtual machines, whose idle
+CPUs halt). Polling trades CPU time for that latency.
 """
 
 from __future__ import annotations
 
 import inspect
+import os
 import time
 from contextlib import ExitStack
 from typing import Any
@@ -26,8 +33,19 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.subscription import Subscription
 
+from .params import ParamSpec
+
 #: The most messages taken from one subscription in one turn (then the others get a go).
 MAX_TAKES_PER_TURN = 100
+#: The nodes' default ``busy_wait``: longer than a lockstep round trip here (0.3-0.6 ms).
+DEFAULT_BUSY_WAIT_S = 0.001
+
+
+def busy_wait_spec(waits_for: str) -> ParamSpec:
+    """The read-only ``busy_wait`` parameter of a node spun on a StreamExecutor."""
+    return ParamSpec("busy_wait", "float", DEFAULT_BUSY_WAIT_S,
+                     f"how long [s] the executor polls for {waits_for} before sleeping (0: sleep at once); "
+                     "costs CPU, saves the wake-up latency", read_only=True, minimum=0.0, maximum=0.004)
 
 
 def _fast_lane_eligible(sub: Subscription) -> bool:
@@ -36,17 +54,33 @@ def _fast_lane_eligible(sub: Subscription) -> bool:
     return not inspect.iscoroutinefunction(sub.callback)
 
 
+def _available_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:   # not Linux
+        return os.cpu_count() or 1
+
+
 class StreamExecutor(SingleThreadedExecutor):
     """A SingleThreadedExecutor whose subscriptions are served by a lean wait-and-take
     loop while messages keep coming; everything else gets a standard turn at least every
     ``service_period`` s then. When no message came for two periods it spins exactly as
-    a SingleThreadedExecutor (timers on time, any message switching the lane back on)."""
+    a SingleThreadedExecutor (timers on time, any message switching the lane back on).
 
-    def __init__(self, *, context: Any = None, service_period: float = 0.005) -> None:
+    ``busy_wait`` [s]: while the lane is active, how long to poll for the next message
+    before sleeping (0: sleep at once). It is ignored with fewer than two CPUs available
+    to the process, where polling would only keep the peer from running.
+    """
+
+    def __init__(self, *, context: Any = None, service_period: float = 0.005, busy_wait: float = 0.0) -> None:
         super().__init__(context=context)
         if not service_period > 0:
             raise ValueError(f"service_period must be > 0 s, got {service_period!r}")
+        if not 0 <= busy_wait < service_period:
+            raise ValueError(f"busy_wait must be >= 0 s and below service_period ({service_period} s), "
+                             f"got {busy_wait!r}")
         self.service_period = float(service_period)
+        self.busy_wait = float(busy_wait) if _available_cpus() >= 2 else 0.0
         self._next_standard_turn = 0.0
         self._lane_active_until = 0.0
         self._lane_key: tuple[int, ...] = ()
@@ -75,9 +109,9 @@ class StreamExecutor(SingleThreadedExecutor):
         return super()._take_subscription(sub)
 
     def spin_once(self, timeout_sec: float | None = None) -> None:
-        """One turn. While the lane is active: wait (at most ``timeout_sec``, and until
-        the next standard turn is due) for subscription messages, handle them, then give
-        the standard turn if due. Idle: one standard turn.
+        """One turn. While the lane is active: poll (``busy_wait``), then wait (at most
+        ``timeout_sec``, and until the next standard turn is due) for subscription
+        messages, handle them, then give the standard turn if due. Idle: one standard turn.
 
         The due standard turn goes right after the callbacks, when the node has just
         published and its peers are busy answering: in a lockstep loop that is slack
@@ -92,22 +126,35 @@ class StreamExecutor(SingleThreadedExecutor):
         wait_s = max(0.0, self._next_standard_turn - now)
         if timeout_sec is not None and timeout_sec >= 0:
             wait_s = min(wait_s, timeout_sec)
-        ready = self._wait(lane, wait_s)
-        if self._is_shutdown:
-            return
-        if not self._context.ok():
-            raise ExternalShutdownException()
-        for sub in ready:
-            self._take_all(sub)
-        if ready:
+        took = self.busy_wait > 0 and self._poll(lane, min(self.busy_wait, wait_s))
+        if not took:
+            live = self._wait(lane, wait_s)
+            if self._is_shutdown:
+                return
+            if not self._context.ok():
+                raise ExternalShutdownException()
+            took = any([self._take_all(sub) for sub in live])   # a list: every subscription is served
+        if took:
             self._mark_lane_active()
         now = time.monotonic()
         if now >= self._next_standard_turn:
             self._next_standard_turn = now + self.service_period
             super().spin_once(timeout_sec=0)
 
+    def _poll(self, lane: list[Subscription], duration_s: float) -> bool:
+        """Take from the lane's subscriptions until one yields messages (handled) or
+        ``duration_s`` passes; whether any came."""
+        deadline = time.monotonic() + duration_s
+        while time.monotonic() < deadline:
+            if not self._context.ok():
+                raise ExternalShutdownException()
+            if any([self._take_all(sub) for sub in lane]):
+                return True
+        return False
+
     def _wait(self, lane: list[Subscription], wait_s: float) -> list[Subscription]:
-        """The lane's subscriptions with data after waiting at most wait_s."""
+        """Wait at most wait_s for data on the lane; the subscriptions still alive (a
+        failed take is cheaper than asking the wait set which ones are ready)."""
         wait_set = self._wait_set
         with ExitStack() as handles:
             live = []
@@ -123,20 +170,20 @@ class StreamExecutor(SingleThreadedExecutor):
             for sub in live:
                 wait_set.add_subscription(sub.handle)
             wait_set.wait(max(0, int(wait_s * 1e9)))
-            ready = set(wait_set.get_ready_entities("subscription"))
-        return [sub for sub in live if sub.handle.pointer in ready]
+        return live
 
-    def _take_all(self, sub: Subscription) -> None:
-        """Call the callback for each message queued on sub (up to MAX_TAKES_PER_TURN)."""
-        for _ in range(MAX_TAKES_PER_TURN):
+    def _take_all(self, sub: Subscription) -> bool:
+        """Call the callback for each message queued on sub (up to MAX_TAKES_PER_TURN);
+        whether there was any."""
+        for taken_count in range(MAX_TAKES_PER_TURN):
             try:
                 with sub.handle:
                     taken = sub.handle.take_message(sub.msg_type, sub.raw)
             except InvalidHandle:   # destroyed by an earlier callback of this turn
                 self._lane_key = ()
-                return
+                return taken_count > 0
             if taken is None:
-                return
+                return taken_count > 0
             try:
                 if sub._callback_type is Subscription.CallbackType.MessageOnly:
                     sub.callback(taken[0])
@@ -148,6 +195,7 @@ class StreamExecutor(SingleThreadedExecutor):
                 if not self._context.ok():
                     raise ExternalShutdownException() from None
                 raise
+        return True
 
 
 def spin_until_shutdown(node: Node, executor: SingleThreadedExecutor | None = None) -> None:

@@ -39,7 +39,7 @@ from rpp_msgs_py.bag import (
     qos_profile_to_dict,
     type_hash_from_share,
 )
-from rpp_msgs_py.dds import restrict_to_localhost
+from rpp_msgs_py.dds import configure_middleware
 
 NODE_NAME = "rpp_recorder"
 #: Subscription queue depth: > 1 s of a 1 kHz topic, so a slow callback drops nothing.
@@ -295,7 +295,7 @@ def drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``rpp_recorder``: record until SIGINT or SIGTERM, then drain
     the subscriptions and close the file."""
-    restrict_to_localhost()
+    configure_middleware()
     # Our own handlers: both signals only ask the loop to stop, so the file is
     # completed here rather than by an exception at an arbitrary point.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)

@@ -41,8 +41,8 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 
-from rpp_msgs_py import cdr, convert, topics
-from rpp_msgs_py.executor import StreamExecutor
+from rpp_msgs_py import cdr, convert, dds, topics
+from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 
 from .description import RppParameters
@@ -64,6 +64,7 @@ def parameter_specs() -> list[ParamSpec]:
                    maximum=1e6),
         ParamSpec("exit_on_done", "bool", False, "shut the node down when the duration is reached",
                   read_only=True),
+        busy_wait_spec("the next command (lockstep)"),
         ParamSpec("start_paused", "bool", False, "when ready, wait for ~/resume before t = 0 (lets a recorder "
                   "subscribe to every topic first)", read_only=True),
         ParamSpec("min_subscribers", "int", 1, "lockstep: /joint_states readers to wait for before t = 0",
@@ -134,6 +135,7 @@ class SimNode(Node):
         self.create_publisher(String, topics.ROBOT_DESCRIPTION, topics.LATCHED_QOS).publish(
             String(data=self.model.urdf))
         self._codec = cdr.JointStateCodec(self.model.joint_names)
+        self._wrench_codec = cdr.WrenchStampedCodec(topics.FRAME0)
         self.command_sub = topics.stream_subscription(self, JointState, topics.EFFORT_COMMAND, self._on_command,
                                                       raw=True)
         self.create_service(Trigger, "~/pause", self._srv_pause)
@@ -190,7 +192,7 @@ class SimNode(Node):
         self.state_pub.publish(self._codec.encode(stamp_ns, sim.q, sim.qdot, tau_applied))
         self._published_wall = time.monotonic()
         if self.throttles["contact_wrench"].due(stamp_ns):
-            self.wrench_pub.publish(convert.wrench(t, sim.contact_wrench(), topics.FRAME0))
+            self.wrench_pub.publish(self._wrench_codec.encode(stamp_ns, sim.contact_wrench()))
         if self.throttles["ee_pose"].due(stamp_ns):
             self.pose_pub.publish(convert.pose(t, self.model.fk(sim.q, "0"), topics.FRAME0))
         if self.throttles["clock"].due(stamp_ns):
@@ -353,11 +355,13 @@ class SimNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
+    dds.configure_middleware()
     rclpy.init(args=argv)
     node = SimNode()
     # Lockstep: the command is the critical path, taken on the executor's fast lane.
     # Real time: the step timer is, so every turn is a standard one.
-    executor = StreamExecutor() if node.mode == "lockstep" else SingleThreadedExecutor()
+    executor = (StreamExecutor(busy_wait=node.params.values["busy_wait"]) if node.mode == "lockstep"
+                else SingleThreadedExecutor())
     executor.add_node(node)
     code = 0
     try:

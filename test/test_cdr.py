@@ -6,10 +6,11 @@ import itertools
 
 import numpy as np
 import pytest
+from geometry_msgs.msg import WrenchStamped
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from rpp_msgs_py.cdr import JointStateCodec, decode_joint_state
+from rpp_msgs_py.cdr import JointStateCodec, WrenchStampedCodec, decode_joint_state
 from rpp_msgs_py.convert import MessageError
 
 CASES = [(("theta1", "d2", "d3"), ""), (("a",), "ab"), (("abcd", "", "x" * 7), "frame0"), ((), ""),
@@ -43,6 +44,27 @@ def test_both_directions_agree_with_rclpy(names, frame):
         assert (theirs.stamp_ns, theirs.frame_id, theirs.name) == (stamp, frame, names)
         for want, got in zip(expected, (theirs.position, theirs.velocity, theirs.effort)):
             assert np.array_equal(want, got)
+
+
+@pytest.mark.parametrize("frame", ["", "a", "ab", "abc", "abcd", "frame0", "x" * 11, "ü"])
+def test_wrench_codec_agrees_with_rclpy(frame):
+    """Every padding case of the frame string before the 8-aligned doubles. (rclpy leaves
+    padding bytes uninitialised, so the bytes are compared as rclpy reads them.)"""
+    rng = np.random.default_rng(len(frame))
+    codec = WrenchStampedCodec(frame)
+    for _ in range(5):
+        stamp, force, torque = int(rng.integers(0, 2**40)), rng.standard_normal(3), rng.standard_normal(3)
+        msg = WrenchStamped()
+        msg.header.frame_id = frame
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        (f := msg.wrench.force).x, f.y, f.z = force.tolist()
+        (m := msg.wrench.torque).x, m.y, m.z = torque.tolist()
+        ours = codec.encode(stamp, force, torque)
+        assert len(ours) == len(serialize_message(msg))
+        assert deserialize_message(ours, WrenchStamped) == msg
+        back = deserialize_message(codec.encode(stamp, force), WrenchStamped)
+        assert (back.header, back.wrench.force) == (msg.header, msg.wrench.force)
+        assert [back.wrench.torque.x, back.wrench.torque.y, back.wrench.torque.z] == [0.0, 0.0, 0.0]
 
 
 def test_malformed_bytes_raise_message_error_saying_why():

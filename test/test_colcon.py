@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rpp_msgs_py.dds import DomainLease, localhost_env, restrict_to_localhost
+from rpp_msgs_py.dds import DomainLease, configure_middleware, localhost_env
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE = "rpp_control"
@@ -223,7 +223,7 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
 
     from rpp_msgs_py import topics
 
-    restrict_to_localhost()
+    configure_middleware()
     expected_steps = int(round(RUN_DURATION_S / RUN_DT_S))
     statuses: list[dict] = []
     with DomainLease() as domain_id:

@@ -1,9 +1,13 @@
 """StreamExecutor (the fast lane rpp_sim and rpp_controller spin on) and SimTimeThrottle:
 every message delivered in order, services, clients and timers still served, the lane
-following subscriptions created and destroyed while spinning."""
+following subscriptions created and destroyed while spinning, with and without polling
+(``busy_wait``)."""
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -11,8 +15,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from rpp_msgs_py import convert, topics
-from rpp_msgs_py.executor import StreamExecutor
+from rpp_msgs_py import convert, executor as executor_module, topics
+from rpp_msgs_py.dds import localhost_env
+from rpp_msgs_py.executor import DEFAULT_BUSY_WAIT_S, StreamExecutor
+
+BUSY_WAITS = (0.0, DEFAULT_BUSY_WAIT_S)
 
 
 def _stamped(k: int) -> JointState:
@@ -26,7 +33,8 @@ def _spin(executor: StreamExecutor, until, timeout: float = 10.0) -> None:
         assert time.monotonic() < deadline, "timed out"
 
 
-def test_every_message_in_order_while_services_clients_and_timers_are_served(ros_context):
+@pytest.mark.parametrize("busy_wait", BUSY_WAITS)
+def test_every_message_in_order_while_services_clients_and_timers_are_served(ros_context, busy_wait):
     context, _ = ros_context
     talker, listener = Node("lane_talker", context=context), Node("lane_listener", context=context)
     received: list[int] = []
@@ -37,7 +45,7 @@ def test_every_message_in_order_while_services_clients_and_timers_are_served(ros
     listener.create_service(Trigger, "~/ping", lambda req, res: Trigger.Response(success=True, message="pong"))
     pub = topics.stream_publisher(talker, JointState, "/lane/data")
     client = talker.create_client(Trigger, "/lane_listener/ping")
-    executor = StreamExecutor(context=context, service_period=0.005)
+    executor = StreamExecutor(context=context, service_period=0.005, busy_wait=busy_wait)
     executor.add_node(talker)
     executor.add_node(listener)
     try:
@@ -58,11 +66,12 @@ def test_every_message_in_order_while_services_clients_and_timers_are_served(ros
         listener.destroy_node()
 
 
-def test_lane_follows_subscriptions_created_and_destroyed_while_spinning(ros_context):
+@pytest.mark.parametrize("busy_wait", BUSY_WAITS)
+def test_lane_follows_subscriptions_created_and_destroyed_while_spinning(ros_context, busy_wait):
     context, _ = ros_context
     node = Node("lane_dynamic", context=context)
     pub = topics.stream_publisher(node, JointState, "/lane/dynamic")
-    executor = StreamExecutor(context=context)
+    executor = StreamExecutor(context=context, busy_wait=busy_wait)
     executor.add_node(node)
     first: list[int] = []
     second: list[int] = []
@@ -83,10 +92,86 @@ def test_lane_follows_subscriptions_created_and_destroyed_while_spinning(ros_con
         node.destroy_node()
 
 
-def test_service_period_must_be_positive(ros_context):
+ROUND_TRIPS = 200
+
+
+class _CountingWaits(StreamExecutor):
+    """Counts the turns that sleep in the wait set."""
+
+    waits = 0
+
+    def _wait(self, lane, wait_s):
+        self.waits += 1
+        return super()._wait(lane, wait_s)
+
+
+#: Answers every /lane/ping with the same message on /lane/pong, in its own process.
+ECHO = """
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from sensor_msgs.msg import JointState
+from rpp_msgs_py import topics
+rclpy.init()
+node = rclpy.create_node("lane_echo")
+pub = topics.stream_publisher(node, JointState, "/lane/pong")
+topics.stream_subscription(node, JointState, "/lane/ping", pub.publish, raw=True)
+try:
+    rclpy.spin(node)
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+"""
+
+
+@pytest.mark.parametrize("busy_wait", BUSY_WAITS)
+def test_busy_wait_takes_the_answer_of_another_process_without_sleeping(ros_context, busy_wait):
+    """A lockstep ping-pong with a peer process: with busy_wait nearly every answer is
+    taken while polling (no wait in the wait set), without it every turn sleeps."""
+    context, domain_id = ros_context
+    node = Node("lane_pinger", context=context)
+    pub = topics.stream_publisher(node, JointState, "/lane/ping")
+    answers: list[int] = []
+
+    def on_pong(msg: JointState) -> None:
+        answers.append(int(msg.effort[0]))
+        if len(answers) < ROUND_TRIPS:
+            pub.publish(_stamped(len(answers)))
+
+    topics.stream_subscription(node, JointState, "/lane/pong", on_pong)
+    echo = subprocess.Popen([sys.executable, "-c", ECHO], env=localhost_env(domain_id))
+    executor = _CountingWaits(context=context, busy_wait=busy_wait)
+    executor.add_node(node)
+    try:
+        _spin(executor, lambda: pub.get_subscription_count() == 1 and len(list(node.subscriptions)) == 1
+              and node.count_publishers("/lane/pong") == 1, timeout=30.0)
+        time.sleep(0.2)                                     # let both sides of the match settle
+        executor.waits = 0
+        pub.publish(_stamped(0))
+        _spin(executor, lambda: len(answers) == ROUND_TRIPS)
+        assert answers == list(range(ROUND_TRIPS))
+        if busy_wait:
+            assert executor.waits < ROUND_TRIPS // 2, f"{executor.waits} of {ROUND_TRIPS} answers waited for"
+        else:
+            assert executor.waits >= 0.9 * ROUND_TRIPS   # (an answer may come before the callback returns)
+    finally:
+        echo.send_signal(signal.SIGINT)
+        try:
+            echo.wait(timeout=10)
+        except subprocess.TimeoutExpired:   # the peer is not what is tested here
+            echo.kill()
+            echo.wait()
+        executor.shutdown(timeout_sec=0)
+        node.destroy_node()
+
+
+def test_service_period_and_busy_wait_are_checked(ros_context, monkeypatch):
     context, _ = ros_context
     with pytest.raises(ValueError, match="service_period must be > 0 s"):
         StreamExecutor(context=context, service_period=0.0)
+    for bad in (-1e-3, 0.005):
+        with pytest.raises(ValueError, match="busy_wait must be >= 0 s and below service_period"):
+            StreamExecutor(context=context, service_period=0.005, busy_wait=bad)
+    monkeypatch.setattr(executor_module, "_available_cpus", lambda: 1)   # polling would starve the peer
+    assert StreamExecutor(context=context, busy_wait=DEFAULT_BUSY_WAIT_S).busy_wait == 0.0
 
 
 def test_sim_time_throttle_lets_one_message_per_period_through():
