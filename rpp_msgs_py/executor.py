@@ -7,8 +7,9 @@ waitables, guard conditions) and wraps each callback in a Task, on every turn: a
 :class:`StreamExecutor` takes subscription messages from a wait set that holds only
 the nodes' subscriptions and calls their callbacks directly, in this thread; services,
 timers, clients and waitables get a standard turn at least every ``service_period``
-seconds while messages flow, and the executor falls back to standard turns when they
-stop. Callbacks run one at a time in the spinning thread, exactly as on a
+seconds while messages flow (a turn that leaves the lane's subscriptions out, so a
+pending service request is not queued behind stream messages), and the executor falls
+back to standard turns when they stop. Callbacks run one at a time in the spinning thread, exactly as on a
 SingleThreadedExecutor; only the delay of non-subscription work changes while a stream
 flows (at most ``service_period`` plus one callback).
 
@@ -68,8 +69,10 @@ class StreamExecutor(SingleThreadedExecutor):
     a SingleThreadedExecutor (timers on time, any message switching the lane back on).
 
     ``busy_wait`` [s]: while the lane is active, how long to poll for the next message
-    before sleeping (0: sleep at once). It is ignored with fewer than two CPUs available
-    to the process, where polling would only keep the peer from running.
+    before sleeping (0: sleep at once). The poll holds the GIL, so other Python threads
+    of the process wait for it to end (at most ``busy_wait``). It is ignored with fewer
+    than two CPUs available to the process, where polling would only keep the peer from
+    running.
     """
 
     def __init__(self, *, context: Any = None, service_period: float = 0.005, busy_wait: float = 0.0) -> None:
@@ -85,6 +88,7 @@ class StreamExecutor(SingleThreadedExecutor):
         self._lane_active_until = 0.0
         self._lane_key: tuple[int, ...] = ()
         self._lane: list[Subscription] = []
+        self._standard_turn_of_lane = False
         self._wait_set: Any = None
 
     def _lane_subscriptions(self) -> list[Subscription]:
@@ -101,6 +105,13 @@ class StreamExecutor(SingleThreadedExecutor):
 
     def _mark_lane_active(self) -> None:
         self._lane_active_until = time.monotonic() + 2 * self.service_period
+
+    def can_execute(self, entity: Any) -> bool:
+        """In the standard turn the lane gives, its own subscriptions are left out: the
+        lane serves them, and the turn goes to the services, timers and clients waiting."""
+        if self._standard_turn_of_lane and entity in self._lane:
+            return False
+        return super().can_execute(entity)
 
     def _take_subscription(self, sub: Subscription) -> Any:
         """A standard turn taking a lane subscription's message: the stream is flowing."""
@@ -126,9 +137,10 @@ class StreamExecutor(SingleThreadedExecutor):
         wait_s = max(0.0, self._next_standard_turn - now)
         if timeout_sec is not None and timeout_sec >= 0:
             wait_s = min(wait_s, timeout_sec)
+        deadline = now + wait_s
         took = self.busy_wait > 0 and self._poll(lane, min(self.busy_wait, wait_s))
         if not took:
-            live = self._wait(lane, wait_s)
+            live = self._wait(lane, max(0.0, deadline - time.monotonic()))
             if self._is_shutdown:
                 return
             if not self._context.ok():
@@ -139,7 +151,11 @@ class StreamExecutor(SingleThreadedExecutor):
         now = time.monotonic()
         if now >= self._next_standard_turn:
             self._next_standard_turn = now + self.service_period
-            super().spin_once(timeout_sec=0)
+            self._standard_turn_of_lane = True
+            try:
+                super().spin_once(timeout_sec=0)
+            finally:
+                self._standard_turn_of_lane = False
 
     def _poll(self, lane: list[Subscription], duration_s: float) -> bool:
         """Take from the lane's subscriptions until one yields messages (handled) or

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rpp_msgs_py.dds import DomainLease, configure_middleware, localhost_env
+from rpp_msgs_py.dds import PROFILES_VARIABLE, DomainLease, configure_middleware, localhost_env
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE = "rpp_control"
@@ -216,9 +216,11 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
     """``rpp_sim`` (``-p duration``, ``-p exit_on_done:=true``), ``rpp_controller`` and
     ``rpp_recorder``, started from ``lib/rpp_control`` in a leased localhost-only domain:
     the simulator reports "done" after duration/dt steps with no dropped command and exits
-    0, and the recorder's bag holds every state."""
+    0, and the recorder's bag holds every state. The nodes find their installed Fast DDS
+    profile themselves (the variable is not passed)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
     from std_msgs.msg import String
 
     from rpp_msgs_py import topics
@@ -228,11 +230,15 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
     statuses: list[dict] = []
     with DomainLease() as domain_id:
         env = localhost_env(domain_id, base=workspace.env)
+        env.pop(PROFILES_VARIABLE)   # each installed node sets it to the profile installed with it
         context = rclpy.context.Context()
         rclpy.init(context=context, domain_id=domain_id)
         node = rclpy.create_node("test_colcon_probe", context=context)
         node.create_subscription(String, topics.SIM_STATUS, lambda m: statuses.append(json.loads(m.data)),
                                  topics.LATCHED_QOS)
+        # A third reader of /joint_states (min_subscribers:=3): the simulator starts only once
+        # this probe is matched, so a short run cannot end before the probe hears its status.
+        node.create_subscription(JointState, topics.JOINT_STATES, lambda m: None, topics.STREAM_QOS)
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         bag = workspace.root / "installed_run.mcap"
@@ -242,7 +248,7 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
                                     text=True)
         sim = subprocess.Popen([str(executable(workspace.prefix, "rpp_sim")), "--ros-args",
                                 "-p", f"duration:={RUN_DURATION_S}", "-p", "exit_on_done:=true",
-                                "-p", "command_timeout:=60.0", "-p", "min_subscribers:=2"],
+                                "-p", "command_timeout:=60.0", "-p", "min_subscribers:=3"],
                                env=env, cwd=workspace.root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         controller = subprocess.Popen([str(executable(workspace.prefix, "rpp_controller"))], env=env,
                                       cwd=workspace.root, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -275,3 +281,5 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
     assert f"run done after {expected_steps} steps" in sim_log
     assert sim_code == 0, sim_log[-3000:]
     assert controller_code == 0, controller_log[-3000:]
+    assert len(list(workspace.prefix.rglob("rpp_msgs_py/fastdds_profiles.xml"))) == 1
+    assert "XMLPARSER" not in sim_log + controller_log     # found and accepted by Fast DDS

@@ -105,8 +105,10 @@ class _CountingWaits(StreamExecutor):
         return super()._wait(lane, wait_s)
 
 
-#: Answers every /lane/ping with the same message on /lane/pong, in its own process.
+#: Answers every /lane/ping with the same message on /lane/pong 0.3 ms later (a peer
+#: computing), in its own process.
 ECHO = """
+import time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from sensor_msgs.msg import JointState
@@ -114,7 +116,12 @@ from rpp_msgs_py import topics
 rclpy.init()
 node = rclpy.create_node("lane_echo")
 pub = topics.stream_publisher(node, JointState, "/lane/pong")
-topics.stream_subscription(node, JointState, "/lane/ping", pub.publish, raw=True)
+
+def answer(data):
+    time.sleep(3e-4)
+    pub.publish(data)
+
+topics.stream_subscription(node, JointState, "/lane/ping", answer, raw=True)
 try:
     rclpy.spin(node)
 except (KeyboardInterrupt, ExternalShutdownException):
