@@ -55,7 +55,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from rpp_msgs_py.dds import PROFILES_VARIABLE, DomainLease, configure_middleware, localhost_env  # noqa: E402
+from rpp_msgs_py.dds import DomainLease, configure_middleware, localhost_env  # noqa: E402
 
 configure_middleware()   # the project's Fast DDS profile here too, as in every process of (a) and (b)
 
@@ -423,8 +423,8 @@ def profile_costs() -> list[tuple[str, str, float]]:
     (de)serialization, publishing (to a topic without readers: the rmw write, no
     delivery), the real nodes' callbacks and executor turns."""
     import rclpy
-    from rclpy.serialization import serialize_message
     from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 

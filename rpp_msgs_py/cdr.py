@@ -2,9 +2,9 @@
 message objects.
 
 The 1 kHz loop's hot messages (``/joint_states``, ``/rpp/effort_command`` and
-``/rpp/contact_wrench``) are published as serialized bytes (``Publisher.publish(bytes)``) and taken raw
-(``raw=True`` subscriptions): building a Python message, converting it to C and
-serializing it costs more than the arithmetic of a step. The layout is the one
+``/rpp/contact_wrench``) are published as serialized bytes (``Publisher.publish(bytes)``),
+and the two JointStates taken raw (``raw=True`` subscriptions): building a Python
+message, converting it to C and serializing it costs more than the arithmetic of a step. The layout is the one
 rmw_fastrtps writes (XCDR1, little endian, ``00 01 00 00`` encapsulation; primitives
 aligned to their size from the start of the payload); ``test_cdr`` checks both
 directions against rclpy's own ``serialize_message``/``deserialize_message``.
