@@ -185,10 +185,13 @@ class SimNode(Node):
 
     # --- publishing ----------------------------------------------------------
     def _publish_state(self, tau_applied: np.ndarray) -> None:
+        """Publish the current state (in lockstep: and await the command answering it)."""
         sim, t = self.sim, self.sim.t
+        stamp_ns = convert.sim_time_ns(t)
+        if self.mode == "lockstep":
+            self._awaiting_ns = stamp_ns
         # Joint states first: they are what the controller answers, on the critical path of
         # lockstep. A controller that needs h_e holds the state until its wrench arrives.
-        stamp_ns = convert.sim_time_ns(t)
         self.state_pub.publish(self._codec.encode(stamp_ns, sim.q, sim.qdot, tau_applied))
         self._published_wall = time.monotonic()
         if self.throttles["contact_wrench"].due(stamp_ns):
@@ -234,8 +237,6 @@ class SimNode(Node):
             self._finish("done")
             return
         self._publish_state(tau)
-        if self.mode == "lockstep":
-            self._awaiting_ns = convert.sim_time_ns(self.sim.t)
 
     def _start(self) -> None:
         self._started = True
@@ -243,8 +244,6 @@ class SimNode(Node):
         self._last_command_wall = time.monotonic()
         self._publish_status()
         self._publish_state(np.zeros(self.model.nq))
-        if self.mode == "lockstep":
-            self._awaiting_ns = convert.sim_time_ns(self.sim.t)
 
     def _drop(self, what: str, reason: str) -> None:
         self.dropped_commands += 1

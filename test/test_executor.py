@@ -156,7 +156,7 @@ def test_busy_wait_takes_the_answer_of_another_process_without_sleeping(ros_cont
         _spin(executor, lambda: len(answers) == ROUND_TRIPS)
         assert answers == list(range(ROUND_TRIPS))
         if busy_wait:
-            assert executor.waits < ROUND_TRIPS // 2, f"{executor.waits} of {ROUND_TRIPS} answers waited for"
+            assert executor.waits < ROUND_TRIPS // 4, f"{executor.waits} of {ROUND_TRIPS} answers waited for"
         else:
             assert executor.waits >= 0.9 * ROUND_TRIPS   # (an answer may come before the callback returns)
     finally:
@@ -166,6 +166,50 @@ def test_busy_wait_takes_the_answer_of_another_process_without_sleeping(ros_cont
         except subprocess.TimeoutExpired:   # the peer is not what is tested here
             echo.kill()
             echo.wait()
+        executor.shutdown(timeout_sec=0)
+        node.destroy_node()
+
+
+class _CountingStandardTakes(StreamExecutor):
+    """Counts the subscription messages a standard turn (not the lane) takes."""
+
+    standard_takes = 0
+
+    def _take_subscription(self, sub):
+        self.standard_takes += 1
+        return super()._take_subscription(sub)
+
+
+def test_standard_turns_leave_a_flowing_stream_to_the_lane_and_serve_the_service(ros_context):
+    """Three streams that never run dry (each callback publishes the next message): the
+    standard turns go to the service, none to the streams' messages, which stay the lane's."""
+    context, _ = ros_context
+    node = Node("lane_flood", context=context)
+    counts = [0, 0, 0]
+    for i in range(3):
+        pub = topics.stream_publisher(node, JointState, f"/lane/flood_{i}")
+
+        def again(msg: JointState, i: int = i, pub=pub) -> None:
+            counts[i] += 1
+            pub.publish(msg)
+
+        topics.stream_subscription(node, JointState, f"/lane/flood_{i}", again)
+    node.create_service(Trigger, "~/ping", lambda req, res: Trigger.Response(success=True, message="pong"))
+    client = node.create_client(Trigger, "/lane_flood/ping")
+    executor = _CountingStandardTakes(context=context)
+    executor.add_node(node)
+    try:
+        _spin(executor, lambda: client.service_is_ready() and node.count_subscribers("/lane/flood_2") == 1)
+        for sub in list(node.subscriptions):                    # start each stream
+            sub.callback(_stamped(0))
+        _spin(executor, lambda: min(counts) > 1000)             # the lane is flowing
+        executor.standard_takes = 0
+        future = client.call_async(Trigger.Request())
+        _spin(executor, future.done)
+        assert future.result().message == "pong"
+        assert executor.standard_takes == 0
+        assert min(counts) > 1000
+    finally:
         executor.shutdown(timeout_sec=0)
         node.destroy_node()
 
