@@ -9,7 +9,7 @@ PACKAGE = "rpp_control"
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=["rpp_control", "rpp_sim", "rpp_msgs_py"],
+    packages=["rpp_control", "rpp_control.laws", "rpp_sim", "rpp_msgs_py"],
     package_data={"rpp_msgs_py": ["fastdds_profiles.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),

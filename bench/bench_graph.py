@@ -361,11 +361,10 @@ def lockstep_rate_without_recorder(steps: int) -> float:
 def _core(scenario_name: str = SCENARIO) -> dict[str, Any]:
     """The simulator and controller core of a scenario, built as the nodes build them
     (parameter defaults + scenario values, validated by the nodes' own builders)."""
-    from rpp_control.controller_node import controller_config
+    from rpp_control.controller_node import controller_config, controller_model
     from rpp_control.controller_node import parameter_specs as controller_specs
     from rpp_control.scenario import Scenario
-    from rpp_sim.description import RppParameters
-    from rpp_sim.model import RppModel
+    from rpp_sim.model import load_model
     from rpp_sim.sim_node import parameter_specs as sim_specs
     from rpp_sim.sim_node import sim_config
     from rpp_sim.simulator import Simulation
@@ -377,10 +376,9 @@ def _core(scenario_name: str = SCENARIO) -> dict[str, Any]:
         return {s.name: s.coerce(given.get(s.name, s.default)) for s in specs}
 
     sim_values, ctrl_values = values(sim_specs(), "rpp_sim"), values(controller_specs(), "rpp_controller")
-    sim_model = RppModel(RppParameters.from_yaml(sim_values["robot_parameters_file"] or None))
-    ctrl_params = RppParameters.from_yaml(ctrl_values["robot_parameters_file"] or None)
-    ctrl_model = RppModel(ctrl_params.with_mass_scale(ctrl_values["model_mass_scale"]))
-    sim = Simulation(sim_model, sim_config(sim_values).validate(sim_model))
+    sim_model = load_model(sim_values.get("robot", "rpp"), sim_values["robot_parameters_file"] or None)
+    ctrl_model = controller_model(ctrl_values)
+    sim = Simulation(sim_model, sim_config(sim_values, sim_model.nq).validate(sim_model))
     return {"scenario": scenario, "sim": sim, "sim_model": sim_model, "ctrl_model": ctrl_model,
             "config": controller_config(ctrl_values, ctrl_model), "sim_values": sim_values,
             "ctrl_values": ctrl_values}
@@ -396,7 +394,8 @@ def plain_loop_rate(steps: int, repeats: int = 3) -> tuple[float, np.ndarray]:
     for _ in range(repeats):
         core = _core()
         sim, model, cfg = core["sim"], core["ctrl_model"], core["config"]
-        law_state = cfg.law.initial_state(model, RobotState(sim.t, sim.q, sim.qdot, sim.contact_wrench()))
+        law_state = cfg.law.initial_state(model, RobotState(sim.t, sim.q, sim.qdot, sim.contact_wrench()),
+                                          cfg.gains, cfg.options)
         start = time.perf_counter()
         for k in range(steps):
             if k == steps - 1:

@@ -4,7 +4,8 @@
   scenario with the nodes over DDS (each its own process unless ``--in-process``),
   write the bag, print a summary.
 - ``rpp model --q Q1 Q2 Q3 [--qdot ...]``: the report's HW1-HW5 at a state: H_e^b, H_e^0,
-  Jacobians, B, C, g, energies, the operational-space model.
+  Jacobians, B, C, g, energies, the operational-space model; ``--base-parameters`` adds the
+  identifiable parameter combinations of the Slotine-Li regressor (report 5.10).
 - ``rpp scenarios``: list the built-in scenarios.
 """
 
@@ -13,9 +14,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from rpp_sim.model import ArmModel
 
 
 def _table(title: str, m: np.ndarray, rows: list[str] | None = None, cols: list[str] | None = None) -> str:
@@ -70,8 +76,32 @@ def cmd_model(args: argparse.Namespace) -> int:
         _table("C_A xdot", c_a_xdot[None, :], ["C_A xdot"], xyz),
         _table("g_A", g_a[None, :], ["g_A"], xyz),
     ]
+    if args.base_parameters:
+        out.append(_base_parameters_text(model))
     print("\n".join(out))
     return 0
+
+
+def _base_parameters_text(model: "ArmModel") -> str:
+    """The identifiable combinations of the Slotine-Li regressor's parameters (report 5.10)."""
+    base = model.base_parameters(friction=True)
+    p, r = len(base.names), base.rank
+    absent = len(base.unidentifiable)
+    regrouped = p - r - absent
+    no_friction = model.base_parameters(friction=False).rank
+    lines = [
+        "Base parameters (report 5.10: Y(q, qd, qd_r, qdd_r) pi = B qdd_r + C qd_r + g + F_v qd_r)",
+        f"  {r} of the {p} dynamic parameters are identifiable; the other {p - r} never act on the torques on their own:",
+        f"  {regrouped} enter only through the combinations below, {absent} not at all (zero regressor column).",
+        f"  Values of this model (beta = pi_indep + K pi_dep); without friction: {no_friction} of {p - model.nq}.",
+    ]
+    width = max(len(c) for c in base.combinations())
+    for k, (combo, value) in enumerate(zip(base.combinations(), base.values), start=1):
+        value = 0.0 if abs(value) < 1e-15 else value
+        lines.append(f"  beta{k:<3d} {combo.ljust(width)} = {value:.6g}")
+    lines += textwrap.wrap("not identifiable at all: " + ", ".join(base.unidentifiable), width=100,
+                           initial_indent="  ", subsequent_indent="    ")
+    return "\n".join(lines)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -128,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument("--q", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("THETA1", "D2", "D3"))
     model.add_argument("--qdot", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("DTHETA1", "DD2", "DD3"))
     model.add_argument("--robot", default=None, help="robot parameter YAML (default: config/robot.yaml)")
+    model.add_argument("--base-parameters", action="store_true",
+                       help="also print the identifiable (base) parameter combinations of the regressor (report 5.10)")
     model.set_defaults(func=cmd_model)
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.set_defaults(func=cmd_scenarios)

@@ -51,8 +51,9 @@ from .scenario import Scenario
 
 #: Every topic of a run, recorded by default (parameter events show gain changes and switches).
 RUN_TOPICS = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
-              topics.ROBOT_DESCRIPTION, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR, topics.SIM_STATUS,
-              topics.REFERENCE_COMMAND, topics.PARAMETER_EVENTS, topics.ROSOUT)
+              topics.ROBOT_DESCRIPTION, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR,
+              topics.CONTROLLER_ESTIMATE, topics.SIM_STATUS, topics.REFERENCE_COMMAND,
+              topics.CARTESIAN_REFERENCE_COMMAND, topics.PARAMETER_EVENTS, topics.ROSOUT)
 
 NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.controller_node",
                 "rpp_recorder": "rpp_msgs_py.recorder_node"}
@@ -122,7 +123,8 @@ class RunResult:
 
 #: The JointState topics of a run and their keys in :attr:`RunResult.signals`.
 JOINT_SIGNALS = {topics.JOINT_STATES: "joint_states", topics.EFFORT_COMMAND: "effort_command",
-                 topics.CONTROLLER_REFERENCE: "controller_reference", topics.CONTROLLER_ERROR: "controller_error"}
+                 topics.CONTROLLER_REFERENCE: "controller_reference", topics.CONTROLLER_ERROR: "controller_error",
+                 topics.CONTROLLER_ESTIMATE: "controller_estimate"}
 
 
 def _stamps(messages: list) -> np.ndarray:

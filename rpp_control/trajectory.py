@@ -1,20 +1,29 @@
-"""Joint-space reference generators: step, sinusoid, square wave, cubic and quintic
-through waypoints (the references of the report's experiments, section 5).
+"""Reference generators: step, sinusoid, square wave, cubic and quintic through
+waypoints (the references of the report's experiments, section 5), in joint space
+or in the operational space (end-effector position in frame 0).
 
-Each generator is a small immutable object whose :meth:`sample` maps time (s)
-to a :class:`JointReference` (q_d, qdot_d, qddot_d). They are built and validated
-from a plain mapping by :func:`make_reference`, the one place the controller
-node's ``reference.*`` parameters are checked.
+Each generator is a small immutable object whose :meth:`sample` maps time (s) to a
+:class:`JointReference` (q_d, qdot_d, qddot_d) or, for ``space="operational"``, a
+:class:`CartesianReference` (x_d, xdot_d, xddot_d in frame 0). They are built and
+validated from a plain mapping by :func:`make_reference`, the one place the
+controller node's ``reference.*`` parameters are checked; :func:`in_space` maps a
+sample between the spaces (FK and its derivatives one way, the closed IK the other),
+so that any law can follow any reference.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol
+from typing import TYPE_CHECKING, Any, Mapping, Protocol, Union
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from rpp_sim.model import ArmModel, RppModel
+
 Array = np.ndarray
+
+SPACES = ("joint", "operational")
 
 
 @dataclass(frozen=True)
@@ -26,8 +35,27 @@ class JointReference:
     qddot: Array
 
 
+@dataclass(frozen=True)
+class CartesianReference:
+    """Desired end-effector position, velocity and acceleration in frame 0 at one instant (m, m/s, m/s^2)."""
+
+    x: Array
+    xdot: Array
+    xddot: Array
+
+
+Reference = Union[JointReference, CartesianReference]
+
+
+def _point(space: str, p: Array, v: Array, a: Array) -> Reference:
+    return JointReference(p, v, a) if space == "joint" else CartesianReference(p, v, a)
+
+
 class ReferenceGenerator(Protocol):
-    def sample(self, t: float) -> JointReference: ...
+    @property
+    def space(self) -> str: ...
+
+    def sample(self, t: float) -> Reference: ...
 
 
 @dataclass(frozen=True)
@@ -37,24 +65,26 @@ class Step:
     q_initial: Array
     q_final: Array
     t_step: float = 0.0
+    space: str = "joint"
 
-    def sample(self, t: float) -> JointReference:
+    def sample(self, t: float) -> Reference:
         zero = np.zeros_like(self.q_final)
-        return JointReference(self.q_final if t >= self.t_step else self.q_initial, zero, zero)
+        return _point(self.space, self.q_final if t >= self.t_step else self.q_initial, zero, zero)
 
 
 @dataclass(frozen=True)
 class Sinusoid:
-    """q_d = offset + amplitude sin(omega t) per joint (experiment 4), omega in rad/s."""
+    """q_d = offset + amplitude sin(omega t) per axis (experiment 4), omega in rad/s."""
 
     offset: Array
     amplitude: Array
     omega: Array
+    space: str = "joint"
 
-    def sample(self, t: float) -> JointReference:
+    def sample(self, t: float) -> Reference:
         s, c = np.sin(self.omega * t), np.cos(self.omega * t)
-        return JointReference(self.offset + self.amplitude * s, self.amplitude * self.omega * c,
-                              -self.amplitude * self.omega**2 * s)
+        return _point(self.space, self.offset + self.amplitude * s, self.amplitude * self.omega * c,
+                      -self.amplitude * self.omega**2 * s)
 
 
 @dataclass(frozen=True)
@@ -64,11 +94,37 @@ class SquareWave:
     offset: Array
     amplitude: Array
     omega: Array
+    space: str = "joint"
 
-    def sample(self, t: float) -> JointReference:
+    def sample(self, t: float) -> Reference:
         level = np.where(np.sin(self.omega * t) >= 0.0, 1.0, -1.0)
         zero = np.zeros_like(self.offset)
-        return JointReference(self.offset + self.amplitude * level, zero, zero)
+        return _point(self.space, self.offset + self.amplitude * level, zero, zero)
+
+
+@dataclass(frozen=True)
+class SquareAcceleration:
+    """qdd_d = amplitude sign(cos(omega t)): a square wave on the acceleration (the report's
+    second adaptive reference, section 5.10), integrated in closed form. The velocity is a
+    zero-mean triangle wave and q_d = offset + a smooth periodic swing in
+    [offset, offset + amplitude T^2 / 16] (T = 2 pi / omega), starting at rest at the offset."""
+
+    offset: Array
+    amplitude: Array
+    omega: Array
+    space: str = "joint"
+
+    def sample(self, t: float) -> Reference:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            period = np.where(self.omega > 0, 2.0 * np.pi / self.omega, np.inf)
+            tau = np.where(np.isfinite(period), np.mod(t, period), t)
+        a, quarter = self.amplitude, period / 4.0
+        rising, falling = tau < quarter, tau < 3.0 * quarter
+        acc = np.where(rising | ~falling, a, -a)
+        vel = np.where(rising, a * tau, np.where(falling, a * (period / 2.0 - tau), a * (tau - period)))
+        mid = a * period**2 / 32.0 + a * ((period / 2.0) * (tau - quarter) - (tau**2 - quarter**2) / 2.0)
+        pos = np.where(rising, a * tau**2 / 2.0, np.where(falling, mid, a * (tau - period) ** 2 / 2.0))
+        return _point(self.space, self.offset + np.nan_to_num(pos), np.nan_to_num(vel), acc)
 
 
 @dataclass(frozen=True)
@@ -77,19 +133,22 @@ class PolynomialThroughWaypoints:
     velocity (and, for quintics, zero acceleration) at every waypoint, as MATLAB's
     ``cubicpolytraj``/``quinticpolytraj`` with default boundary conditions (experiments 6, 11).
     Before the first time the first waypoint is held, after the last the last one.
+    Every axis shares the shape function, so in the operational space each segment is a
+    straight line between its waypoints.
     """
 
     times: Array        # (m,)
     waypoints: Array    # (m, n)
     order: int = 5
+    space: str = "joint"
 
-    def sample(self, t: float) -> JointReference:
+    def sample(self, t: float) -> Reference:
         times, pts = self.times, self.waypoints
         zero = np.zeros(pts.shape[1])
         if t <= times[0]:
-            return JointReference(pts[0].copy(), zero, zero)
+            return _point(self.space, pts[0].copy(), zero, zero)
         if t >= times[-1]:
-            return JointReference(pts[-1].copy(), zero, zero)
+            return _point(self.space, pts[-1].copy(), zero, zero)
         k = int(np.searchsorted(times, t, side="right") - 1)
         duration = times[k + 1] - times[k]
         s = (t - times[k]) / duration
@@ -100,10 +159,14 @@ class PolynomialThroughWaypoints:
             dshape = 30 * s**2 - 60 * s**3 + 30 * s**4
             ddshape = 60 * s - 180 * s**2 + 120 * s**3
         delta = pts[k + 1] - pts[k]
-        return JointReference(pts[k] + delta * shape, delta * dshape / duration, delta * ddshape / duration**2)
+        return _point(self.space, pts[k] + delta * shape, delta * dshape / duration, delta * ddshape / duration**2)
 
 
-REFERENCE_TYPES = ("step", "sinusoid", "square", "cubic", "quintic", "topic")
+REFERENCE_TYPES = ("step", "sinusoid", "square", "square_acceleration", "cubic", "quintic", "topic")
+#: How the position values of a reference (q_initial, q_final, waypoints) are given: in the
+#: reference's own space, as joint values (mapped by FK: the report's experiment 11), or as
+#: frame-0 positions (mapped by the closed IK).
+POINTS_SPACES = ("same", "joint", "operational")
 
 
 def _vector(cfg: Mapping[str, Any], key: str, n: int, default: float | None = None) -> Array:
@@ -116,35 +179,125 @@ def _vector(cfg: Mapping[str, Any], key: str, n: int, default: float | None = No
     if arr.size == 1:
         arr = np.full(n, float(arr[0]))
     if arr.shape != (n,):
-        raise ValueError(f"reference.{key} must have {n} values (one per joint), got {arr.size}")
+        raise ValueError(f"reference.{key} must have {n} values, got {arr.size}")
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"reference.{key} must be finite, got {arr.tolist()}")
     return arr
 
 
-def make_reference(cfg: Mapping[str, Any], n: int,
-                   q_min: Array | None = None, q_max: Array | None = None) -> ReferenceGenerator | None:
+def _rpp(model: "ArmModel | None", why: str) -> "RppModel":
+    from rpp_sim.model import RppModel
+
+    if not isinstance(model, RppModel):
+        raise ValueError(f"{why} needs the RPP arm's kinematics (robot: rpp)")
+    return model
+
+
+def check_reachable(model: "RppModel", points: Array, what: str = "reference") -> None:
+    """Raise ValueError unless every frame-0 position in ``points`` (N x 3) has a closed-IK
+    solution within the joint limits (report 2.2): the workspace is the cylinder shell
+    l1 + l3 + d3 = sqrt(x^2 + y^2), z = l2 + d2, with theta1 = atan2(y, x). Names the first
+    offending point and the joint limit it violates."""
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    prm = model.params
+    radius = np.hypot(p[:, 0], p[:, 1])
+    q = np.column_stack([np.arctan2(p[:, 1], p[:, 0]), p[:, 2] - prm.l2, radius - prm.l1 - prm.l3])
+    bad = (radius == 0.0) | np.any(q < model.q_min - 1e-12, axis=1) | np.any(q > model.q_max + 1e-12, axis=1)
+    if not bad.any():
+        return
+    k = int(np.argmax(bad))
+    if radius[k] == 0.0:
+        raise ValueError(f"{what} reaches x = {np.round(p[k], 6).tolist()} (frame 0), on joint 1's axis: outside the workspace")
+    j = int(np.argmax((q[k] < model.q_min - 1e-12) | (q[k] > model.q_max + 1e-12)))
+    raise ValueError(f"{what} reaches x = {np.round(p[k], 6).tolist()} (frame 0), which needs "
+                     f"{model.joint_names[j]} = {q[k, j]:.6g}, outside its limits "
+                     f"[{model.q_min[j]:g}, {model.q_max[j]:g}]: outside the workspace")
+
+
+def _operational_path(gen: ReferenceGenerator) -> Array:
+    """Positions an operational-space reference passes through, densely enough to check
+    reachability: polynomial segments are straight lines (200 points each), a square
+    wave takes the corners of its box, a sinusoid fills its box (a 9 x 9 x 9 grid)."""
+    if isinstance(gen, Step):
+        return np.array([gen.q_initial, gen.q_final])
+    if isinstance(gen, PolynomialThroughWaypoints):
+        s = np.linspace(0.0, 1.0, 200)[:, None]
+        return np.vstack([a + s * (b - a) for a, b in zip(gen.waypoints[:-1], gen.waypoints[1:])])
+    if isinstance(gen, SquareAcceleration):
+        levels01 = np.linspace(0.0, 1.0, 9)
+        grid = np.stack(np.meshgrid(levels01, levels01, levels01, indexing="ij"), axis=-1).reshape(-1, 3)
+        return gen.offset + grid * gen.amplitude * (2.0 * np.pi / np.maximum(gen.omega, 1e-9)) ** 2 / 16.0
+    assert isinstance(gen, (Sinusoid, SquareWave))
+    levels = np.linspace(-1.0, 1.0, 9) if isinstance(gen, Sinusoid) else np.array([-1.0, 1.0])
+    grid = np.stack(np.meshgrid(levels, levels, levels, indexing="ij"), axis=-1).reshape(-1, 3)
+    return gen.offset + grid * gen.amplitude
+
+
+def make_reference(cfg: Mapping[str, Any], n: int, q_min: Array | None = None, q_max: Array | None = None,
+                   model: "ArmModel | None" = None) -> ReferenceGenerator | None:
     """Build the generator described by ``cfg`` (the ``reference.*`` parameters without
     their prefix) for ``n`` joints; ``None`` for ``type: topic`` (references arrive on a
-    topic). Raises ValueError naming the offending key. Positions outside
-    [q_min, q_max] are rejected: the reference must be a reachable configuration.
+    topic). Raises ValueError naming the offending key.
+
+    ``space`` (joint, operational) is where the reference is interpolated; ``points_space``
+    how its positions are given (see :data:`POINTS_SPACES`). A joint-space reference must
+    stay within [q_min, q_max]; an operational one within the workspace of ``model`` (the
+    RPP arm), checked along its whole path: the reference must be reachable, here and not
+    mid-run.
     """
     kind = str(cfg.get("type", "step"))
     if kind not in REFERENCE_TYPES:
         raise ValueError(f"reference.type must be one of {REFERENCE_TYPES}, got {kind!r}")
+    space, points_space = str(cfg.get("space", "joint")), str(cfg.get("points_space", "same"))
+    if space not in SPACES:
+        raise ValueError(f"reference.space must be one of {SPACES}, got {space!r}")
+    if points_space not in POINTS_SPACES:
+        raise ValueError(f"reference.points_space must be one of {POINTS_SPACES}, got {points_space!r}")
+    points_space = space if points_space == "same" else points_space
+    rpp = _rpp(model, "an operational-space reference") if "operational" in (space, points_space) else None
     if kind == "topic":
         return None
+    periodic = {"sinusoid": Sinusoid, "square": SquareWave, "square_acceleration": SquareAcceleration}
+    if points_space != space and kind in periodic:
+        raise ValueError("reference.points_space: a periodic reference is given in its own space "
+                         f"(points_space 'same' or '{space}')")
+    dim = n if points_space == "joint" else 3
+
+    def position(p: Array, key: str) -> Array:
+        """A position given in points_space, checked there, mapped to the reference's space."""
+        if points_space == "joint" and q_min is not None and q_max is not None:
+            if np.any(p < q_min - 1e-12) or np.any(p > q_max + 1e-12):
+                raise ValueError(f"reference.{key} reaches {np.round(p, 6).tolist()}, outside the joint limits "
+                                 f"[{q_min.tolist()}, {q_max.tolist()}]")
+        if points_space == space:
+            return p
+        assert rpp is not None
+        if space == "operational":
+            return rpp.ee_position(p).copy()
+        check_reachable(rpp, p[None, :], f"reference.{key}")
+        return rpp.ik(p, check_limits=False)
+
     gen: ReferenceGenerator
     if kind == "step":
-        gen = Step(_vector(cfg, "q_initial", n, 0.0), _vector(cfg, "q_final", n), float(cfg.get("t_step", 0.0)))
-        extremes = [gen.q_initial, gen.q_final]
-    elif kind in ("sinusoid", "square"):
-        offset, amplitude = _vector(cfg, "offset", n, 0.0), _vector(cfg, "amplitude", n)
-        omega = _vector(cfg, "omega", n)
+        t_step, q_final = float(cfg.get("t_step", 0.0)), position(_vector(cfg, "q_final", dim, 0.0), "q_final")
+        # With t_step = 0 the initial value is never used (and its default, zero, is no frame-0 position).
+        q_initial = position(_vector(cfg, "q_initial", dim, 0.0), "q_initial") if t_step > 0 else q_final
+        gen = Step(q_initial, q_final, t_step, space)
+    elif kind in periodic:
+        offset, amplitude = _vector(cfg, "offset", dim, 0.0), _vector(cfg, "amplitude", dim, 0.0)
+        omega = _vector(cfg, "omega", dim, 1.0)
         if np.any(omega < 0):
             raise ValueError("reference.omega must be >= 0 (rad/s)")
-        gen = (Sinusoid if kind == "sinusoid" else SquareWave)(offset, amplitude, omega)
-        extremes = [offset + np.abs(amplitude), offset - np.abs(amplitude)]
+        gen = periodic[kind](offset, amplitude, omega, space)
+        if kind == "square_acceleration":     # the swing: offset to offset + A T^2 / 16
+            with np.errstate(divide="ignore"):
+                swing = np.where(omega > 0, amplitude * (2.0 * np.pi / omega) ** 2 / 16.0, np.inf * amplitude)
+            extremes = [offset, offset + np.nan_to_num(swing, nan=0.0)]
+        else:
+            extremes = [offset + np.abs(amplitude), offset - np.abs(amplitude)]
+        if space == "joint":
+            for p in extremes:
+                position(p, "offset/amplitude")
     else:
         times = np.asarray(cfg.get("times", []), dtype=float).reshape(-1)
         flat = np.asarray(cfg.get("waypoints", []), dtype=float).reshape(-1)
@@ -152,14 +305,31 @@ def make_reference(cfg: Mapping[str, Any], n: int,
             raise ValueError("reference.times needs at least two waypoint times")
         if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
             raise ValueError(f"reference.times must be finite and strictly increasing, got {times.tolist()}")
-        if flat.size != times.size * n or not np.all(np.isfinite(flat)):
-            raise ValueError(f"reference.waypoints must be {times.size} x {n} finite values "
-                             f"(one row of {n} joint values per time, flattened), got {flat.size}")
-        gen = PolynomialThroughWaypoints(times, flat.reshape(times.size, n), 3 if kind == "cubic" else 5)
-        extremes = list(gen.waypoints)
-    if q_min is not None and q_max is not None:
-        for q in extremes:
-            if np.any(q < q_min - 1e-12) or np.any(q > q_max + 1e-12):
-                raise ValueError(f"reference reaches {np.round(q, 6).tolist()}, outside the joint limits "
-                                 f"[{q_min.tolist()}, {q_max.tolist()}]")
+        if flat.size != times.size * dim or not np.all(np.isfinite(flat)):
+            raise ValueError(f"reference.waypoints must be {times.size} x {dim} finite values "
+                             f"(one row of {dim} values per time, flattened), got {flat.size}")
+        rows = [position(p, f"waypoints[{i}]") for i, p in enumerate(flat.reshape(times.size, dim))]
+        gen = PolynomialThroughWaypoints(times, np.array(rows), 3 if kind == "cubic" else 5, space)
+    if space == "operational":
+        assert rpp is not None
+        check_reachable(rpp, _operational_path(gen))
     return gen
+
+
+def in_space(model: "ArmModel", ref: Reference, space: str) -> Reference:
+    """``ref`` expressed in ``space``: a joint reference maps to frame 0 by FK,
+    xdot = J_A qdot, xdd = J_A qdd + Jdot_A qdot; a Cartesian one to the joints by the
+    closed IK (section 2.2), qdot = J_A^-1 xdot, qdd = J_A^-1 (xdd - Jdot_A qdot)."""
+    if space == "joint" and isinstance(ref, JointReference):
+        return ref
+    if space == "operational" and isinstance(ref, CartesianReference):
+        return ref
+    rpp = _rpp(model, "mapping a reference between joint and operational space")
+    if isinstance(ref, JointReference):
+        jac = rpp.analytical_jacobian(ref.q)
+        return CartesianReference(rpp.ee_position(ref.q).copy(), jac @ ref.qdot,
+                                  jac @ ref.qddot + rpp.analytical_jacobian_dot(ref.q, ref.qdot) @ ref.qdot)
+    q = rpp.ik(ref.x, check_limits=False)
+    jac = rpp.analytical_jacobian(q)
+    qdot = np.linalg.solve(jac, ref.xdot)
+    return JointReference(q, qdot, np.linalg.solve(jac, ref.xddot - rpp.analytical_jacobian_dot(q, qdot) @ qdot))

@@ -11,7 +11,9 @@ from typing import Sequence
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import Transform, Twist
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
 Array = np.ndarray
 
@@ -71,6 +73,48 @@ def joint_arrays(msg: JointState, names: Sequence[str], fields: Sequence[str] = 
     out = {f: _field(msg, f, names, True) for f in fields}
     out.update({f: _field(msg, f, names, False) for f in optional})
     return out
+
+
+def cartesian_reference(t: float, x: Array, xdot: Array | None = None, xddot: Array | None = None,
+                        frame_id: str = "frame0", point_name: str = "ee") -> MultiDOFJointTrajectory:
+    """A Cartesian reference (x_d, xdot_d, xddot_d of the end effector, frame ``frame_id``)
+    as a one-point trajectory_msgs/MultiDOFJointTrajectory: translation, linear velocity and
+    linear acceleration of ``point_name``, the standard message for Cartesian targets."""
+    msg = MultiDOFJointTrajectory()
+    msg.header.stamp = time_msg(t)
+    msg.header.frame_id = frame_id
+    msg.joint_names = [point_name]
+    point = MultiDOFJointTrajectoryPoint()
+    transform, velocity, acceleration = Transform(), Twist(), Twist()
+    tr = transform.translation
+    tr.x, tr.y, tr.z = (float(v) for v in x)
+    transform.rotation.w = 1.0
+    if xdot is not None:
+        velocity.linear.x, velocity.linear.y, velocity.linear.z = (float(v) for v in xdot)
+    if xddot is not None:
+        acceleration.linear.x, acceleration.linear.y, acceleration.linear.z = (float(v) for v in xddot)
+    point.transforms, point.velocities, point.accelerations = [transform], [velocity], [acceleration]
+    msg.points = [point]
+    return msg
+
+
+def cartesian_arrays(msg: MultiDOFJointTrajectory, frame_id: str) -> tuple[Array, Array, Array]:
+    """(x, xdot, xddot) of the first point of a Cartesian reference in ``frame_id`` (an empty
+    frame is taken to mean it); velocity and acceleration may be absent (zero). Raises
+    MessageError with the reason."""
+    if msg.header.frame_id not in ("", frame_id):
+        raise MessageError(f"frame '{msg.header.frame_id}' is not {frame_id}")
+    if not msg.points or not msg.points[0].transforms:
+        raise MessageError("no point with a transform")
+    point = msg.points[0]
+    t = point.transforms[0].translation
+    out = [np.array([t.x, t.y, t.z])]
+    for twists in (point.velocities, point.accelerations):
+        v = twists[0].linear if twists else None
+        out.append(np.zeros(3) if v is None else np.array([v.x, v.y, v.z]))
+    if not all(np.all(np.isfinite(a)) for a in out):
+        raise MessageError(f"not finite: {[a.tolist() for a in out]}")
+    return out[0], out[1], out[2]
 
 
 def wrench_force(msg: WrenchStamped) -> Array:

@@ -18,15 +18,19 @@ CONTACT_WRENCH = "/rpp/contact_wrench"
 EE_POSE = "/rpp/ee_pose"
 CLOCK = "/clock"
 ROBOT_DESCRIPTION = "/robot_description"
-REFERENCE_COMMAND = "/rpp/reference_command"          # input: references from a user node
+REFERENCE_COMMAND = "/rpp/reference_command"          # input: joint references from a user node
+CARTESIAN_REFERENCE_COMMAND = "/rpp/cartesian_reference_command"   # input: frame-0 references from a user node
 CONTROLLER_REFERENCE = "/rpp/controller/reference"    # output: the reference the law tracks
 CONTROLLER_ERROR = "/rpp/controller/error"            # output: the law's tracking error
+CONTROLLER_ESTIMATE = "/rpp/controller/estimate"      # output: an adaptive law's parameter estimate pi_hat
 SIM_STATUS = "/rpp/sim/status"
 PARAMETER_EVENTS = "/parameter_events"
 ROSOUT = "/rosout"
 
-#: Frame of every operational-space quantity (DH frame 0 of the report).
+#: Frame of every operational-space quantity (DH frame 0 of the report), and the names of its
+#: axes where a JointState carries a frame-0 vector (the controller's Cartesian reference and error).
 FRAME0 = "frame0"
+FRAME0_AXES = ("x", "y", "z")
 
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

@@ -166,6 +166,14 @@ class Link1DofParameters:
             raise ValueError(f"{path}: unknown keys {unknown}; known keys are {sorted(known)}")
         return cls(**data)
 
+    def with_mass_scale(self, scale: tuple[float, ...] | np.ndarray) -> "Link1DofParameters":
+        """The same link with its mass and inertia multiplied by ``scale[0]`` (a denser
+        material): the model a mis-identified controller believes."""
+        s = np.asarray(scale, dtype=float).reshape(-1)
+        if s.shape != (1,) or not np.isfinite(s[0]) or s[0] <= 0:
+            raise ValueError(f"mass scale of the 1-DoF link must be one positive number, got {list(s)}")
+        return dataclasses.replace(self, mass=self.mass * float(s[0]), inertia=self.inertia * float(s[0]))
+
     @property
     def gravity_coefficient(self) -> float:
         """G = m g d, the amplitude of the gravity torque."""

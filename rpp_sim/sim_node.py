@@ -1,5 +1,11 @@
 """``rpp_sim``: the simulator node, standing in for the arm's hardware.
 
+Simulates the robot named by parameter ``robot`` (read-only): ``rpp``, the RPP arm
+(default), or ``link1dof``, the 1-DoF link of the adaptive experiment (section 5.10).
+Joint names and message sizes follow that robot's model; the contact wall and
+``/rpp/ee_pose`` need the RPP arm's kinematics (with ``link1dof`` the wall is refused
+and no pose is published).
+
 Integrates :class:`~rpp_sim.simulator.Simulation` and publishes ``/joint_states``
 (effort = torque actually applied), ``/rpp/contact_wrench`` (h_e in frame 0),
 ``/rpp/ee_pose``, ``/clock`` and the latched ``/robot_description``; takes
@@ -45,8 +51,8 @@ from rpp_msgs_py import cdr, convert, dds, topics
 from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 
-from .description import RppParameters
-from .model import RppModel
+from .description import JOINT_NAMES
+from .model import ROBOTS, ArmModel, RppModel, load_model
 from .simulator import Disturbance, SimConfig, Simulation, Wall
 
 MODES = ("lockstep", "realtime")
@@ -56,10 +62,14 @@ TIMEOUT_BEHAVIORS = ("brake", "zero")
 def parameter_specs() -> list[ParamSpec]:
     """The simulator's parameters (ros__parameters of node ``rpp_sim``)."""
     d = SimConfig()
+    per_joint = "one value per joint of the robot; empty (the default): zeros, one per joint"
     return [
         ParamSpec("mode", "str", "lockstep", "lockstep or realtime stepping", read_only=True, choices=MODES),
         float_spec("dt", d.dt, "integration step, s", read_only=True, minimum=1e-5, maximum=0.1),
-        ParamSpec("robot_parameters_file", "str", "", "robot YAML (empty: config/robot.yaml)", read_only=True),
+        ParamSpec("robot", "str", "rpp", "the robot simulated: the RPP arm or the 1-DoF link of section 5.10",
+                  read_only=True, choices=ROBOTS),
+        ParamSpec("robot_parameters_file", "str", "", "the robot's parameter YAML (empty: config/robot.yaml for "
+                  "rpp, config/link1dof.yaml for link1dof)", read_only=True),
         float_spec("duration", 0.0, "sim time after which the run ends, s (0: run until stopped)", minimum=0.0,
                    maximum=1e6),
         ParamSpec("exit_on_done", "bool", False, "shut the node down when the duration is reached",
@@ -69,18 +79,18 @@ def parameter_specs() -> list[ParamSpec]:
                   "subscribe to every topic first)", read_only=True),
         ParamSpec("min_subscribers", "int", 1, "lockstep: /joint_states readers to wait for before t = 0",
                   read_only=True, minimum=0, maximum=100),
-        floats_spec("q0", d.q0, "initial joint positions (used at start and reset)", length=3),
-        floats_spec("qdot0", d.qdot0, "initial joint velocities", length=3),
-        floats_spec("torque_limit", d.torque_limit, "per-joint saturation |tau| <= limit (0: none)", length=3,
+        floats_spec("q0", (), f"initial joint positions, used at start and reset ({per_joint})"),
+        floats_spec("qdot0", (), f"initial joint velocities ({per_joint})"),
+        floats_spec("torque_limit", (), f"per-joint saturation |tau| <= limit, 0: none ({per_joint})",
                     minimum=0.0),
-        ParamSpec("wall.enabled", "bool", d.wall.enabled, "contact wall x0 = wall.x_wall on or off"),
+        ParamSpec("wall.enabled", "bool", d.wall.enabled, "contact wall x0 = wall.x_wall on or off (robot rpp "
+                  "only: it needs the end-effector kinematics)"),
         float_spec("wall.x_wall", d.wall.x_wall, "wall position along x of frame 0, m", minimum=-10, maximum=10),
         float_spec("wall.stiffness", d.wall.stiffness, "wall stiffness K, N/m", minimum=0.0, maximum=1e7),
         float_spec("wall.damping", d.wall.damping, "wall damping, N s/m", minimum=0.0, maximum=1e5),
         ParamSpec("disturbance.kind", "str", d.disturbance.kind, "input torque disturbance",
                   choices=Disturbance.KINDS),
-        floats_spec("disturbance.amplitude", d.disturbance.amplitude, "per-joint amplitude (or std dev)",
-                    length=3, minimum=0.0),
+        floats_spec("disturbance.amplitude", (), f"per-joint amplitude or std dev ({per_joint})", minimum=0.0),
         float_spec("disturbance.omega", d.disturbance.omega, "sinusoid frequency, rad/s", minimum=0.0, maximum=1e5),
         ParamSpec("disturbance.seed", "int", d.disturbance.seed, "noise seed", read_only=True, minimum=0,
                   maximum=2**31 - 1),
@@ -100,18 +110,26 @@ def parameter_specs() -> list[ParamSpec]:
 #: each state with the wrench of the same step.
 PUBLISH_RATES = (
     ("contact_wrench", 0.0, f"{topics.CONTACT_WRENCH} (h_e)"),
-    ("ee_pose", 100.0, f"{topics.EE_POSE} (forward kinematics of /joint_states)"),
+    ("ee_pose", 100.0, f"{topics.EE_POSE} (forward kinematics of /joint_states; robot rpp only)"),
     ("clock", 100.0, f"{topics.CLOCK} (sim time for use_sim_time nodes)"),
 )
 
 
-def sim_config(values: Mapping[str, Any]) -> SimConfig:
-    """The SimConfig the parameter values describe (validated by SimConfig.validate)."""
+#: The per-joint parameters: empty means zeros, one per joint of the robot.
+PER_JOINT = ("q0", "qdot0", "torque_limit", "disturbance.amplitude")
+
+
+def sim_config(values: Mapping[str, Any], nq: int = len(JOINT_NAMES)) -> SimConfig:
+    """The SimConfig the parameter values describe for a robot of ``nq`` joints (default:
+    the RPP arm's 3), an empty per-joint value standing for zeros(nq). Not validated here:
+    SimConfig.validate(model) checks every length against the model, in one place."""
+    def per_joint(name: str) -> tuple[float, ...]:
+        return tuple(values[name]) if len(values[name]) else (0.0,) * nq
+
     return SimConfig(
-        dt=values["dt"], q0=tuple(values["q0"]), qdot0=tuple(values["qdot0"]),
-        torque_limit=tuple(values["torque_limit"]),
+        dt=values["dt"], q0=per_joint("q0"), qdot0=per_joint("qdot0"), torque_limit=per_joint("torque_limit"),
         wall=Wall(values["wall.enabled"], values["wall.x_wall"], values["wall.stiffness"], values["wall.damping"]),
-        disturbance=Disturbance(values["disturbance.kind"], tuple(values["disturbance.amplitude"]),
+        disturbance=Disturbance(values["disturbance.kind"], per_joint("disturbance.amplitude"),
                                 values["disturbance.omega"], values["disturbance.seed"]),
     )
 
@@ -119,16 +137,21 @@ def sim_config(values: Mapping[str, Any]) -> SimConfig:
 class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("rpp_sim", **kwargs)
-        self.model: RppModel | None = None     # built from robot_parameters_file by the first _build
+        self.model: ArmModel | None = None     # built from robot + robot_parameters_file by the first _build
         self.sim: Simulation | None = None
         self.params = ParameterTable(self, parameter_specs(), self._build, self._apply)
         self.sim = Simulation(self.model, self.params.config)
         v = self.params.values
         self.throttles = {topic: topics.SimTimeThrottle(v[f"publish_rate.{topic}"]) for topic, _, _ in PUBLISH_RATES}
         self.mode, self.duration_steps = v["mode"], self._duration_steps()
+        # The end-effector pose needs the RPP arm's kinematics (None: a robot without them).
+        self._kinematics: RppModel | None = self.model if isinstance(self.model, RppModel) else None
 
         self.state_pub = topics.stream_publisher(self, JointState, topics.JOINT_STATES)
         self.wrench_pub = topics.stream_publisher(self, WrenchStamped, topics.CONTACT_WRENCH)
+        # Created for every robot, though only the RPP arm publishes a pose: the harness waits
+        # until the recorder reads each stream topic, and the recorder subscribes only to
+        # topics that have a publisher. /rpp/contact_wrench stays zeros without a wall.
         self.pose_pub = topics.stream_publisher(self, PoseStamped, topics.EE_POSE)
         self.clock_pub = topics.stream_publisher(self, Clock, topics.CLOCK)
         self.status_pub = self.create_publisher(String, topics.SIM_STATUS, topics.LATCHED_QOS)
@@ -161,14 +184,14 @@ class SimNode(Node):
 
     # --- parameters ----------------------------------------------------------
     def _build(self, values: Mapping[str, Any]) -> SimConfig:
-        if self.model is None:
-            self.model = RppModel(RppParameters.from_yaml(values["robot_parameters_file"] or None))
+        if self.model is None:     # robot and robot_parameters_file are read-only: built once
+            self.model = load_model(values["robot"], values["robot_parameters_file"] or None)
         for topic, _, _ in PUBLISH_RATES:
             rate = values[f"publish_rate.{topic}"]
             if rate * values["dt"] > 1.0 + 1e-9:
                 raise ValueError(f"publish_rate.{topic} = {rate} Hz is faster than the step rate 1/dt = "
                                  f"{1.0 / values['dt']:g} Hz (0 means every step)")
-        return sim_config(values).validate(self.model)
+        return sim_config(values, self.model.nq).validate(self.model)
 
     def _apply(self, config: SimConfig, changed: set[str]) -> None:
         if self.sim is None:
@@ -196,8 +219,8 @@ class SimNode(Node):
         self._published_wall = time.monotonic()
         if self.throttles["contact_wrench"].due(stamp_ns):
             self.wrench_pub.publish(self._wrench_codec.encode(stamp_ns, sim.contact_wrench()))
-        if self.throttles["ee_pose"].due(stamp_ns):
-            self.pose_pub.publish(convert.pose(t, self.model.fk(sim.q, "0"), topics.FRAME0))
+        if self._kinematics is not None and self.throttles["ee_pose"].due(stamp_ns):
+            self.pose_pub.publish(convert.pose(t, self._kinematics.fk(sim.q, "0"), topics.FRAME0))
         if self.throttles["clock"].due(stamp_ns):
             self.clock_pub.publish(Clock(clock=convert.time_msg(t)))
 

@@ -3,17 +3,20 @@ B qdd + C qd + F_v qd + F_s sign(qd) + g = tau - J^T h_e, with joint limits as
 stops, optional torque saturation, a seeded input disturbance and the contact
 environment of the interaction experiments (a spring-damper wall x0 = x_wall).
 
-Plain numpy + Pinocchio (through :class:`~rpp_sim.model.RppModel`): the ROS node
+Plain numpy + Pinocchio (through :class:`~rpp_sim.model.ArmModel`): the ROS node
 in :mod:`rpp_sim.sim_node` only converts messages and calls :meth:`Simulation.step`.
+Any arm model works (the RPP arm, the 1-DoF link of section 5.10): only the wall needs
+end-effector kinematics, i.e. an :class:`~rpp_sim.model.RppModel`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from .model import RppModel
+from .model import ArmModel, RppModel
 
 Array = np.ndarray
 
@@ -51,7 +54,8 @@ class Disturbance:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything that defines a simulation run, in SI units."""
+    """Everything that defines a simulation run, in SI units. The per-joint defaults are
+    the RPP arm's (3 joints); :meth:`at_rest` gives them for any number of joints."""
 
     dt: float = 1e-3
     q0: tuple[float, ...] = (0.0, 0.0, 0.0)
@@ -60,15 +64,31 @@ class SimConfig:
     wall: Wall = field(default_factory=Wall)
     disturbance: Disturbance = field(default_factory=Disturbance)
 
-    def validate(self, model: RppModel) -> "SimConfig":
-        """Return self, or raise ValueError naming the first bad field."""
+    @classmethod
+    def at_rest(cls, nq: int, **changes: Any) -> "SimConfig":
+        """The defaults for an arm of ``nq`` joints: q0, qdot0, torque limits (none) and
+        disturbance amplitudes all zero, one per joint; ``changes`` override fields."""
+        zeros = (0.0,) * nq
+        defaults: dict[str, Any] = {"q0": zeros, "qdot0": zeros, "torque_limit": zeros,
+                                    "disturbance": Disturbance(amplitude=zeros)}
+        return cls(**{**defaults, **changes})
+
+    def validate(self, model: ArmModel) -> "SimConfig":
+        """Return self, or raise ValueError naming the first bad field. The per-joint
+        fields are checked against the model's joints here, and only here."""
         n = model.nq
+        robot = robot_name(model)
         if not (np.isfinite(self.dt) and 0.0 < self.dt <= 0.1):
             raise ValueError(f"dt must be in (0, 0.1] s, got {self.dt}")
-        for name in ("q0", "qdot0", "torque_limit"):
-            v = np.asarray(getattr(self, name), dtype=float)
-            if v.shape != (n,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"{name} must be {n} finite numbers, got {getattr(self, name)!r}")
+        d = self.disturbance
+        for name, value in (("q0", self.q0), ("qdot0", self.qdot0), ("torque_limit", self.torque_limit),
+                            ("disturbance.amplitude", d.amplitude)):
+            v = np.asarray(value, dtype=float)
+            if v.shape != (n,):
+                raise ValueError(f"{name} must have {n} value{'' if n == 1 else 's'} (one per joint of {robot}: "
+                                 f"{list(model.joint_names)}), got {list(value)}")
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"{name} must be finite numbers, got {v.tolist()}")
         q0 = np.asarray(self.q0)
         if np.any(q0 < model.q_min) or np.any(q0 > model.q_max):
             raise ValueError(f"q0 = {list(self.q0)} is outside the joint limits "
@@ -78,15 +98,21 @@ class SimConfig:
         w = self.wall
         if not (np.isfinite(w.x_wall) and w.stiffness >= 0 and w.damping >= 0):
             raise ValueError("wall needs a finite x_wall and stiffness, damping >= 0")
-        d = self.disturbance
+        if w.enabled and not isinstance(model, RppModel):
+            raise ValueError(f"wall.enabled: the contact wall needs the end-effector kinematics of the RPP arm; "
+                             f"robot {robot} has none (set wall.enabled: false)")
         if d.kind not in Disturbance.KINDS:
             raise ValueError(f"disturbance.kind must be one of {Disturbance.KINDS}, got {d.kind!r}")
-        amp = np.asarray(d.amplitude, dtype=float)
-        if amp.shape != (n,) or not np.all(np.isfinite(amp)) or np.any(amp < 0):
-            raise ValueError(f"disturbance.amplitude must be {n} finite numbers >= 0")
+        if np.any(np.asarray(d.amplitude, dtype=float) < 0):
+            raise ValueError("disturbance.amplitude must be >= 0")
         if not (np.isfinite(d.omega) and d.omega >= 0):
             raise ValueError("disturbance.omega must be finite and >= 0 (rad/s)")
         return self
+
+
+def robot_name(model: ArmModel) -> str:
+    """The robot's name, as its URDF gives it (``rpp``, ``link1dof``)."""
+    return str(model.model.name)
 
 
 class Simulation:
@@ -95,9 +121,9 @@ class Simulation:
     walls of the report at 1 ms). The state (``q``, ``qdot``, ``t``) changes only through
     :meth:`step` and :meth:`reset`."""
 
-    def __init__(self, model: RppModel, config: SimConfig | None = None) -> None:
+    def __init__(self, model: ArmModel, config: SimConfig | None = None) -> None:
         self.model = model
-        self.configure(config or SimConfig())
+        self.configure(config or SimConfig.at_rest(model.nq))
         self.reset()
 
     def reset(self) -> None:
@@ -120,14 +146,22 @@ class Simulation:
         self._tau_max = np.where(limit > 0, limit, np.inf)     # saturation bounds (inf: none)
         self._h_e = None
 
+    def _kinematics(self) -> RppModel:
+        """The model with end-effector kinematics (only the wall needs it; validate
+        accepts a wall only for such a model)."""
+        if not isinstance(self.model, RppModel):
+            raise TypeError(f"robot {robot_name(self.model)} has no end-effector kinematics")
+        return self.model
+
     def contact_wrench(self) -> Array:
-        """h_e in frame 0 at the current state (a copy)."""
+        """h_e in frame 0 at the current state (a copy); zeros(3) without a wall."""
         if self._h_e is None:
             wall = self.config.wall
-            if not wall.enabled:      # no environment: skip the kinematics
+            if not wall.enabled:      # no environment: skip the kinematics (any robot)
                 self._h_e = np.zeros(3)
             else:
-                self._h_e = wall.force(self.model.ee_position(self.q), self.model.ee_velocity(self.q, self.qdot))
+                model = self._kinematics()
+                self._h_e = wall.force(model.ee_position(self.q), model.ee_velocity(self.q, self.qdot))
         return self._h_e.copy()
 
     def actuator_torque(self, tau_command: Array) -> Array:
@@ -148,7 +182,7 @@ class Simulation:
             raise ValueError(f"torque command must be {self.model.nq} finite numbers, got {tau_command!r}")
         tau = self.actuator_torque(tau_command)
         h_e = self.contact_wrench()
-        tau_ext = -self.model.analytical_jacobian(self.q).T @ h_e if h_e.any() else None
+        tau_ext = -self._kinematics().analytical_jacobian(self.q).T @ h_e if h_e.any() else None
         qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
         dt = self.config.dt
         self.qdot = self.qdot + dt * qddot

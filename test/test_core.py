@@ -17,14 +17,16 @@ MODEL = RppModel()
 Q = np.array([0.3, -0.1, 0.1])
 
 
-def _defaults(law):
-    return {g.name: np.array(g.default) for g in law.gains}, {o.name: o.default for o in law.options}
+def _defaults(law, model=MODEL):
+    options = {o.name: o.default for o in law.options}
+    return law.prepare(model, {g.name: g.default for g in law.gains}, options), options
 
 
 def test_core_modules_import_without_rclpy():
     code = ("import sys; sys.modules['rclpy'] = None\n"
             "import rpp_sim.description, rpp_sim.model, rpp_sim.simulator, rpp_sim.derivation\n"
-            "import rpp_control.laws, rpp_control.trajectory, rpp_control.scenario\n"
+            "import rpp_control.laws, rpp_control.laws.joint, rpp_control.laws.operational, rpp_control.laws.adaptive\n"
+            "import rpp_control.trajectory, rpp_control.scenario\n"
             "print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
@@ -149,7 +151,7 @@ def test_bad_sim_configs_are_rejected(config, message):
 def test_the_core_type_checks():
     """mypy over the rclpy-free core (style: types on public functions, checked)."""
     core = ["rpp_sim/description.py", "rpp_sim/model.py", "rpp_sim/simulator.py", "rpp_sim/derivation.py",
-            "rpp_control/laws.py", "rpp_control/trajectory.py", "rpp_control/scenario.py"]
+            "rpp_control/laws", "rpp_control/trajectory.py", "rpp_control/scenario.py"]
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent

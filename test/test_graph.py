@@ -109,7 +109,7 @@ def test_live_switch_is_bumpless_and_uses_the_new_law(rpp_harness):
 
 BAD_PARAMETERS = [
     ({"controller": "pid_deluxe"}, "must be one of"),
-    ({"joint_pd.kp": [400.0, 380.0]}, "expected 3 values"),
+    ({"joint_pd.kp": [400.0, 380.0]}, "joint_pd.kp must have 3 values"),
     ({"joint_pd.kp": [400.0, -1.0, 250.0]}, "must be >= 0"),
     ({"joint_pd.kd": [30.0, float("nan"), 15.0]}, "must be finite"),
     ({"joint_pd.kp": "stiff"}, "expected a list of numbers"),
