@@ -15,8 +15,8 @@ topic`` follows ``/rpp/reference_command`` (joint) or ``/rpp/cartesian_reference
 (``reference.space: operational``)); ``robot`` and ``model_mass_scale`` (read-only: the
 controller's own model may be wrong on purpose, report experiment 7). Any law follows any
 reference: a joint reference is mapped to frame 0 by FK for an operational-space law, a
-Cartesian one to the joints by IK for a joint-space law. An adaptive law's estimate goes
-out on ``/rpp/controller/estimate``.
+Cartesian one to the joints by IK for a joint-space law. A law's own state (an adaptive
+estimate, a force law's x_F) goes out on ``/rpp/controller/state``.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def parameter_specs() -> list[ParamSpec]:
         floats_spec("model_mass_scale", (), "factor on each link mass in the controller's model (empty: 1)",
                     read_only=True, minimum=1e-3),
         float_spec("state_publish_rate", 100.0, f"messages per second of sim time on {topics.CONTROLLER_REFERENCE}, "
-                   f"{topics.CONTROLLER_ERROR} and {topics.CONTROLLER_ESTIMATE} (0: one per state; "
+                   f"{topics.CONTROLLER_ERROR} and {topics.CONTROLLER_STATE} (0: one per state; "
                    f"{topics.EFFORT_COMMAND} always answers every state)", minimum=0.0, maximum=1e6),
         busy_wait_spec("the next state"),
         ParamSpec("reference.type", "str", "step", "reference generator", choices=REFERENCE_TYPES),
@@ -135,12 +135,12 @@ class ControllerNode(Node):
         self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
         self.reference_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_REFERENCE)
         self.error_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ERROR)
-        self.estimate_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ESTIMATE)
+        self.state_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_STATE)
         # State and command are per joint; reference and error are in the law's space (joints or frame-0 axes).
         self._joint_codec = cdr.JointStateCodec(self.model.joint_names)
         self._space_codecs = {"joint": self._joint_codec, "operational": cdr.JointStateCodec(topics.FRAME0_AXES,
                                                                                                  topics.FRAME0)}
-        self._estimate_codecs: dict[tuple[str, ...], cdr.JointStateCodec] = {}
+        self._state_codecs: dict[tuple[str, ...], cdr.JointStateCodec] = {}
         topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state, raw=True)
         topics.stream_subscription(self, JointState, topics.REFERENCE_COMMAND, self._on_reference)
         self.create_subscription(MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND,
@@ -255,17 +255,17 @@ class ControllerNode(Node):
             self._publish_law_state(stamp, cfg, ref, out)
 
     def _publish_law_state(self, stamp: int, cfg: ControllerConfig, ref: Reference, out: Any) -> None:
-        """Reference and error in the law's space; an adaptive law's estimate."""
+        """Reference and error in the law's space; the law's own state, if it publishes one."""
         codec = self._space_codecs[cfg.law.space]
         p, v, a = (ref.q, ref.qdot, ref.qddot) if isinstance(ref, JointReference) else (ref.x, ref.xdot, ref.xddot)
         self.reference_pub.publish(codec.encode(stamp, p, v, a))
         self.error_pub.publish(codec.encode(stamp, out.error, out.error_dot))
-        estimate = cfg.law.estimate(self.model, cfg.options, self.law_state)
+        estimate = cfg.law.published_state(self.model, cfg.options, self.law_state)
         if estimate is not None:
             names, values = estimate
-            if names not in self._estimate_codecs:
-                self._estimate_codecs[names] = cdr.JointStateCodec(names)
-            self.estimate_pub.publish(self._estimate_codecs[names].encode(stamp, values))
+            if names not in self._state_codecs:
+                self._state_codecs[names] = cdr.JointStateCodec(names)
+            self.state_pub.publish(self._state_codecs[names].encode(stamp, values))
 
 
 def main(argv: list[str] | None = None) -> int:

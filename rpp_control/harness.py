@@ -52,7 +52,7 @@ from .scenario import Scenario
 #: Every topic of a run, recorded by default (parameter events show gain changes and switches).
 RUN_TOPICS = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
               topics.ROBOT_DESCRIPTION, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR,
-              topics.CONTROLLER_ESTIMATE, topics.SIM_STATUS, topics.REFERENCE_COMMAND,
+              topics.CONTROLLER_STATE, topics.SIM_STATUS, topics.REFERENCE_COMMAND,
               topics.CARTESIAN_REFERENCE_COMMAND, topics.PARAMETER_EVENTS, topics.ROSOUT)
 
 NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.controller_node",
@@ -124,7 +124,7 @@ class RunResult:
 #: The JointState topics of a run and their keys in :attr:`RunResult.signals`.
 JOINT_SIGNALS = {topics.JOINT_STATES: "joint_states", topics.EFFORT_COMMAND: "effort_command",
                  topics.CONTROLLER_REFERENCE: "controller_reference", topics.CONTROLLER_ERROR: "controller_error",
-                 topics.CONTROLLER_ESTIMATE: "controller_estimate"}
+                 topics.CONTROLLER_STATE: "controller_state"}
 
 
 def _stamps(messages: list) -> np.ndarray:
@@ -154,6 +154,10 @@ def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def _params_file(scenario: Scenario, duration: float, path: Path, processes: bool, bag: Path) -> Path:
+    robots = {node: scenario.node_parameters(node).get("robot", "rpp") for node in ("rpp_sim", "rpp_controller")}
+    if robots["rpp_sim"] != robots["rpp_controller"]:
+        raise ValueError(f"scenario '{scenario.name}': rpp_sim.robot '{robots['rpp_sim']}' and rpp_controller.robot "
+                         f"'{robots['rpp_controller']}' differ: the controller must model the robot simulated")
     sim = {"duration": duration, "min_subscribers": 2, **scenario.node_parameters("rpp_sim"), "start_paused": True}
     sim["exit_on_done"] = processes
     doc = {

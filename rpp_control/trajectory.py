@@ -257,7 +257,8 @@ def make_reference(cfg: Mapping[str, Any], n: int, q_min: Array | None = None, q
     rpp = _rpp(model, "an operational-space reference") if "operational" in (space, points_space) else None
     if kind == "topic":
         return None
-    periodic = {"sinusoid": Sinusoid, "square": SquareWave, "square_acceleration": SquareAcceleration}
+    periodic: dict[str, type[Sinusoid] | type[SquareWave] | type[SquareAcceleration]] = {
+        "sinusoid": Sinusoid, "square": SquareWave, "square_acceleration": SquareAcceleration}
     if points_space != space and kind in periodic:
         raise ValueError("reference.points_space: a periodic reference is given in its own space "
                          f"(points_space 'same' or '{space}')")

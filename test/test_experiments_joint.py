@@ -92,11 +92,12 @@ def test_exp4_pd_lags_a_sinusoid_as_its_transfer_function_says(run, model):
     omega = float(scenario["reference.omega"][0])
     s = 1j * omega
     b = np.diag(model.inertia(offset))                          # B_22, B_33 constant; B_11 at d3 = 0
-    # Per joint, with g(q) cancelling gravity: B_ii qdd = K_p e + K_d edot, e = q_d - q, so
-    # E / Q_d = B_ii s^2 / (B_ii s^2 + K_d s + K_p) and Q / Q_d = (K_d s + K_p) / (same).
+    # Per joint, with g(q) cancelling gravity and Theorem 1's D term: B_ii qdd = K_p e - K_d qdot,
+    # e = q_d - q, so Q / Q_d = K_p / (B_ii s^2 + K_d s + K_p) and E / Q_d = 1 - Q / Q_d.
+    assert scenario["joint_pd.damping"] == "velocity"
     den = b * s**2 + PD_KD * s + PD_KP
-    e_pred = amp * np.abs(b * s**2 / den)
-    lag_pred = -np.angle((PD_KD * s + PD_KP) / den)
+    e_pred = amp * np.abs((b * s**2 + PD_KD * s) / den)
+    lag_pred = -np.angle(PD_KP / den)
     t_ref = _ref_t(result)
     last = t_ref >= t_ref[-1] - 2 * np.pi / omega                # the last period, transient gone
     last_q = result.t >= t_ref[-1] - 2 * np.pi / omega
@@ -107,9 +108,9 @@ def test_exp4_pd_lags_a_sinusoid_as_its_transfer_function_says(run, model):
     e_amp = np.array([abs(_phasor(t_ref[last], result.error[last, j], omega)) for j in range(3)])
     assert abs(e_amp[1] / e_pred[1] - 1) < 0.03, (e_amp[1], e_pred[1])   # d2: exactly linear, decoupled
     # the same loop in discrete time, as the simulator integrates it (semi-implicit Euler, the
-    # torque held over each 1 ms step): v+ = v + dt/B (u - K_p q - K_d v), q+ = q + dt v+
+    # torque held over each 1 ms step): v+ = v + dt/B (K_p q_d - K_p q - K_d v), q+ = q + dt v+
     z = np.exp(s * DT)
-    g_disc = (DT**2 * z / b[1]) * (PD_KP[1] + PD_KD[1] * s) / (
+    g_disc = (DT**2 * z / b[1]) * PD_KP[1] / (
         (z - 1) * (z - 1 + DT * PD_KD[1] / b[1]) + DT**2 * z * PD_KP[1] / b[1])
     assert abs(e_amp[1] / (amp[1] * abs(1 - g_disc)) - 1) < 1e-3
     # q lags q_d on every joint; on d2 by the predicted phase

@@ -118,7 +118,7 @@ def test_exp12_adaptive_link_tracks_every_reference(rpp_harness, name):
     assert result.q.shape == (6000, 1)                              # the link: one joint, named q
     t_err = result.signals["controller_error"]["t"]
     assert np.abs(result.error[t_err >= 3.0]).max() < 1e-2          # rad, after 3 s
-    estimate = result.signals["controller_estimate"]
+    estimate = result.signals["controller_state"]
     assert estimate["position"].shape == (600, 3)                    # pi_hat in the bag at 100 Hz
     assert np.allclose(estimate["position"][0], 0.0)                 # from the zero initial estimate
     if name == "exp12a_adaptive_link_cubic":                         # persistently exciting: pi_hat -> pi
@@ -133,7 +133,7 @@ def test_exp12_estimate_names_and_the_link_model(rpp_harness):
     from rpp_msgs_py.bag import read_bag
 
     result = rpp_harness.run(Scenario.load("exp12a_adaptive_link_cubic"), duration=0.5)
-    (_, first), *_ = read_bag(result.bag, [topics.CONTROLLER_ESTIMATE])[topics.CONTROLLER_ESTIMATE]
+    (_, first), *_ = read_bag(result.bag, [topics.CONTROLLER_STATE])[topics.CONTROLLER_STATE]
     assert list(first.name) == ["I", "F", "G"]
     link = Link1DofModel()
     q, qdot, effort = result.q, result.qdot, result.effort
@@ -147,7 +147,7 @@ def _prediction_error(result, model: RppModel) -> tuple[np.ndarray, np.ndarray]:
     """|Y(q, qdot, qdot, qdd) pi_hat - tau| at each estimate's stamp, with the estimate and
     the applied torque of that step (qdd from the semi-implicit Euler step), and the same
     with the true parameters (a check of the check)."""
-    est = result.signals["controller_estimate"]
+    est = result.signals["controller_state"]
     true_pi = model.dynamic_parameters(True)
     steps = np.rint(est["t"] / 1e-3).astype(int)
     steps = steps[steps < len(result.t) - 1]
@@ -174,7 +174,7 @@ def test_adaptive_arm_beats_the_wrong_model_inverse_dynamics(rpp_harness):
     errors, check = _prediction_error(adaptive, MODEL)
     assert check.max() < 1e-9                                        # the true model predicts the plant
     assert errors[-50:].mean() < errors[:50].mean() / 5, (errors[:50].mean(), errors[-50:].mean())
-    names = adaptive.signals["controller_estimate"]["position"].shape[1]
+    names = adaptive.signals["controller_state"]["position"].shape[1]
     assert names == 33                                               # 10 inertial per link + F_v
 
 
@@ -258,7 +258,7 @@ def test_adaptive_estimate_survives_gain_changes_and_reseeds_on_new_initial_esti
         (res,) = live.set_parameters("rpp_controller", **{"adaptive.pi_initial": seed})
         assert res.successful, res.reason
         result = live.finish()
-    est = result.signals["controller_estimate"]
+    est = result.signals["controller_state"]
     jumps = np.abs(np.diff(est["position"], axis=0)).max(axis=1)
     k = int(np.argmax(jumps)) + 1                              # the first estimate after the largest jump
     assert 1.6 <= est["t"][k] < 1.9                            # the re-seed, after 1.6 s
@@ -269,3 +269,30 @@ def test_adaptive_estimate_survives_gain_changes_and_reseeds_on_new_initial_esti
     window = (est["t"][1:] > 0.7) & (est["t"][1:] < 1.6)
     assert np.all(np.linalg.norm(np.diff(est["position"], axis=0), axis=1)[window] < 0.1 * norm[:-1][window])
     assert norm[int(np.argmin(np.abs(est["t"] - 0.8)))] > 0.5                 # it had adapted by then
+
+
+def test_cartesian_references_from_the_topic(rpp_harness):
+    """reference.type: topic with reference.space: operational follows
+    /rpp/cartesian_reference_command (trajectory_msgs/MultiDOFJointTrajectory, frame0):
+    before the first message the arm holds where it is; an unreachable target or another
+    frame is dropped and the last valid one is kept."""
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    from rpp_msgs_py import convert, topics
+
+    scenario = Scenario.load("exp9_operational_pd_gravity").with_overrides(
+        ["rpp_controller.reference.type=topic", "rpp_controller.reference.points_space=same"])
+    target = MODEL.ee_position(np.array([-0.2, -0.15, 0.05]))
+    with rpp_harness.start(scenario, duration=3.0) as live:
+        pub = live.probe.create_publisher(MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND,
+                                          topics.STREAM_QOS)
+        live.spin_until_sim_time(0.5)
+        pub.publish(convert.cartesian_reference(0.0, target))
+        live.spin_until_sim_time(1.0)
+        pub.publish(convert.cartesian_reference(0.0, [0.9, 0.0, 0.36]))              # outside the workspace
+        pub.publish(convert.cartesian_reference(0.0, [0.6, 0.0, 0.36], frame_id="base_link"))   # wrong frame
+        result = live.finish()
+    x_ref = result.q_d                                 # the reference in the law's space: x_d in frame 0
+    assert np.allclose(x_ref[0], MODEL.ee_position(np.zeros(3)), atol=1e-12)      # hold q0 = 0
+    assert np.allclose(x_ref[-1], target, atol=1e-12)
+    assert np.abs(_x(result.q[-1])[0] - target).max() < 1e-4

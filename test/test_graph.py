@@ -204,6 +204,7 @@ def test_a_run_bag_passes_the_mcap_checklist(rpp_harness):
         topics.EFFORT_COMMAND: TopicSpec("sensor_msgs/msg/JointState", **stream),
         topics.CONTROLLER_REFERENCE: TopicSpec("sensor_msgs/msg/JointState", **stream),
         topics.CONTROLLER_ERROR: TopicSpec("sensor_msgs/msg/JointState", **stream),
+        topics.CONTROLLER_STATE: TopicSpec("sensor_msgs/msg/JointState", **stream),
         topics.CONTACT_WRENCH: TopicSpec("geometry_msgs/msg/WrenchStamped", **stream),
         topics.EE_POSE: TopicSpec("geometry_msgs/msg/PoseStamped", **stream),
         topics.CLOCK: TopicSpec("rosgraph_msgs/msg/Clock", **stream),

@@ -74,7 +74,7 @@ class SlotineLiAdaptive(ControlLaw):
                       options: Mapping[str, Any]) -> AdaptiveState:
         return AdaptiveState(state.t, np.array(gains["pi_initial"], dtype=float))
 
-    def estimate(self, model: ArmModel, options: Mapping[str, Any],
+    def published_state(self, model: ArmModel, options: Mapping[str, Any],
                  internal: AdaptiveState) -> tuple[tuple[str, ...], Array]:
         return tuple(model.dynamic_parameter_names(options["friction"])), internal.pi_hat
 

@@ -111,8 +111,10 @@ class ControlLaw:
         """The law's own state when it is switched in, seeded from the measurement."""
         return None
 
-    def estimate(self, model: ArmModel, options: Mapping[str, Any], internal: Any) -> tuple[tuple[str, ...], Array] | None:
-        """Names and values of an estimate the law keeps (published and recorded), or None."""
+    def published_state(self, model: ArmModel, options: Mapping[str, Any],
+                        internal: Any) -> tuple[tuple[str, ...], Array] | None:
+        """Names and values of the law's own state worth a bag (an adaptive estimate, a force
+        law's x_F), published on /rpp/controller/state; None for a law without one."""
         return None
 
     def compute(self, model: ArmModel, state: RobotState, ref: Reference,

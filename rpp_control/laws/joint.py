@@ -17,8 +17,10 @@ class JointPDGravity(ControlLaw):
 
     ``gravity_compensation``: ``measured`` g(q) (Theorem 1 as implemented in fig. 1),
     ``desired`` g(q_d) (fixed, section 5.1.2), ``none`` (section 5.1.1: a steady-state
-    offset where K_p (q_d - q) = g(q)). With a constant q_d, qdot_d = 0 and the D term is
-    -K_d qdot exactly as in the theorem; on a moving reference it damps the velocity error.
+    offset where K_p (q_d - q) = g(q)). ``damping``: ``velocity_error`` damps
+    qdot_d - qdot (the default: on a moving reference it follows the reference's velocity);
+    ``velocity`` damps -K_d qdot, Theorem 1's regulation law, which on a moving reference
+    lags it (the report's experiment 4). With a constant q_d the two are the same.
     """
 
     name = "joint_pd"
@@ -27,13 +29,16 @@ class JointPDGravity(ControlLaw):
         GainSpec("kd", (30.0, 40.0, 15.0), description="K_d, N m s/rad and N s/m"),
     )
     options = (OptionSpec("gravity_compensation", "measured", ("measured", "desired", "none"),
-                          "which g the law adds: g(q), g(q_d) or nothing"),)
+                          "which g the law adds: g(q), g(q_d) or nothing"),
+               OptionSpec("damping", "velocity_error", ("velocity_error", "velocity"),
+                          "D term on qdot_d - qdot, or on -qdot (Theorem 1)"))
 
     def compute(self, model: ArmModel, state: RobotState, ref: JointReference,  # type: ignore[override]
                 gains: Mapping[str, Any], options: Mapping[str, Any], internal: Any) -> LawOutput:
         q_tilde = ref.q - state.q
         qdot_tilde = ref.qdot - state.qdot
-        tau = gains["kp"] * q_tilde + gains["kd"] * qdot_tilde
+        damped = qdot_tilde if options["damping"] == "velocity_error" else -state.qdot
+        tau = gains["kp"] * q_tilde + gains["kd"] * damped
         mode = options["gravity_compensation"]
         if mode == "measured":
             tau = tau + model.gravity(state.q)
