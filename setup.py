@@ -29,6 +29,7 @@ setup(
             "rpp = rpp_control.cli:main",
             "rpp_sim = rpp_sim.sim_node:main",
             "rpp_controller = rpp_control.controller_node:main",
+            "rpp_admittance = rpp_control.admittance_node:main",
             "rpp_recorder = rpp_msgs_py.recorder_node:main",
         ],
     },

@@ -43,10 +43,35 @@ from .laws import LAWS, ControlLaw, RobotState
 from .trajectory import (POINTS_SPACES, REFERENCE_TYPES, SPACES, CartesianReference, JointReference, Reference,
                          ReferenceGenerator, check_reachable, in_space, make_reference)
 
-#: How long a state may wait for its contact wrench before the last known one is used (s, wall).
+#: How long a state may wait for its contact wrench before the last known one is used (s, wall),
+#: and how often the controller checks its inputs for such stalls.
 WRENCH_WAIT_S = 0.05
+WRENCH_MATCH_WAIT_S = 1.0      # the same before the first wrench after subscribing
+WATCHDOG_PERIOD_S = 0.05
 REFERENCE_KEYS = ("type", "space", "points_space", "q_initial", "q_final", "t_step", "offset", "amplitude", "omega",
                   "times", "waypoints")
+
+
+def reference_specs() -> list[ParamSpec]:
+    """The ``reference.*`` parameters of a reference generator (see
+    :func:`~rpp_control.trajectory.make_reference`), shared by every node that has one."""
+    return [
+        ParamSpec("reference.type", "str", "step", "reference generator", choices=REFERENCE_TYPES),
+        ParamSpec("reference.space", "str", "joint", "where the reference is interpolated: joint values or the "
+                  "end-effector position in frame 0 (m)", choices=SPACES),
+        ParamSpec("reference.points_space", "str", "same", "how q_initial, q_final and waypoints are given: in "
+                  "the reference's space, as joint values (mapped by FK) or frame-0 positions (mapped by IK)",
+                  choices=POINTS_SPACES),
+        floats_spec("reference.q_initial", (), "step: value before t_step (empty: zeros)"),
+        floats_spec("reference.q_final", (), "step: value from t_step on (empty: zeros)"),
+        float_spec("reference.t_step", 0.0, "step: switching time, s", minimum=0.0, maximum=1e6),
+        floats_spec("reference.offset", (), "sinusoid/square: offset (empty: zeros)"),
+        floats_spec("reference.amplitude", (), "sinusoid/square: amplitude (empty: zeros)"),
+        floats_spec("reference.omega", (1.0,), "sinusoid/square: angular frequency, rad/s", minimum=0.0),
+        floats_spec("reference.times", (0.0, 1.0), "cubic/quintic: waypoint times, s (increasing)"),
+        floats_spec("reference.waypoints", (), "cubic/quintic: one row of values per time, flattened "
+                    "(len = axes x len(times))"),
+    ]
 
 
 def parameter_specs() -> list[ParamSpec]:
@@ -65,21 +90,13 @@ def parameter_specs() -> list[ParamSpec]:
                    f"{topics.CONTROLLER_ERROR} and {topics.CONTROLLER_STATE} (0: one per state; "
                    f"{topics.EFFORT_COMMAND} always answers every state)", minimum=0.0, maximum=1e6),
         busy_wait_spec("the next state"),
-        ParamSpec("reference.type", "str", "step", "reference generator", choices=REFERENCE_TYPES),
-        ParamSpec("reference.space", "str", "joint", "where the reference is interpolated: joint values or the "
-                  "end-effector position in frame 0 (m)", choices=SPACES),
-        ParamSpec("reference.points_space", "str", "same", "how q_initial, q_final and waypoints are given: in "
-                  "the reference's space, as joint values (mapped by FK) or frame-0 positions (mapped by IK)",
-                  choices=POINTS_SPACES),
-        floats_spec("reference.q_initial", (), "step: value before t_step (empty: zeros)"),
-        floats_spec("reference.q_final", (), "step: value from t_step on (empty: zeros)"),
-        float_spec("reference.t_step", 0.0, "step: switching time, s", minimum=0.0, maximum=1e6),
-        floats_spec("reference.offset", (), "sinusoid/square: offset (empty: zeros)"),
-        floats_spec("reference.amplitude", (), "sinusoid/square: amplitude (empty: zeros)"),
-        floats_spec("reference.omega", (1.0,), "sinusoid/square: angular frequency, rad/s", minimum=0.0),
-        floats_spec("reference.times", (0.0, 1.0), "cubic/quintic: waypoint times, s (increasing)"),
-        floats_spec("reference.waypoints", (), "cubic/quintic: one row of values per time, flattened "
-                    "(len = axes x len(times))"),
+        *reference_specs(),
+        float_spec("reference.topic_rate", 0.0, "type topic: 0 follows the latest reference as it comes (free "
+                   "running, real time); > 0 synchronises with the node that publishes it (lockstep): the state "
+                   "opening each period of this rate (Hz of sim time) waits for the reference stamped with it, "
+                   "the others use that one (an outer loop at this rate)", minimum=0.0, maximum=1e6),
+        float_spec("reference.topic_timeout", 2.0, "type topic: wall seconds after which a missing synchronised "
+                   "reference is an error, or a quiet free-running topic a warning", minimum=1e-3, maximum=3600.0),
     ]
     for law in LAWS.values():
         for g in law.gains:
@@ -107,9 +124,13 @@ def controller_config(values: Mapping[str, Any], model: ArmModel) -> ControllerC
     law = LAWS[values["controller"]]
     options = {o.name: values[f"{law.name}.{o.name}"] for o in law.options}
     gains = law.prepare(model, {g.name: values[f"{law.name}.{g.name}"] for g in law.gains}, options)
-    ref_cfg = {k: values[f"reference.{k}"] for k in REFERENCE_KEYS}
-    reference = make_reference(ref_cfg, model.nq, model.q_min, model.q_max, model=model)
-    return ControllerConfig(law, gains, options, reference)
+    return ControllerConfig(law, gains, options, reference_generator(values, model))
+
+
+def reference_generator(values: Mapping[str, Any], model: ArmModel) -> ReferenceGenerator | None:
+    """The generator the ``reference.*`` values describe (None: the reference topic), validated for ``model``."""
+    return make_reference({k: values[f"reference.{k}"] for k in REFERENCE_KEYS}, model.nq, model.q_min, model.q_max,
+                          model=model)
 
 
 def controller_model(values: Mapping[str, Any]) -> ArmModel:
@@ -119,6 +140,19 @@ def controller_model(values: Mapping[str, Any]) -> ArmModel:
     return load_model(values["robot"], values["robot_parameters_file"] or None, scale)
 
 
+@dataclass
+class _Pending:
+    """A state waiting for the inputs that answer it: its contact wrench (laws that read
+    h_e) and, with a synchronised reference topic, the reference stamped with it."""
+
+    stamp: int
+    q: np.ndarray
+    qdot: np.ndarray
+    needs_reference: bool
+    since: float
+    reported: bool = False
+
+
 class ControllerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("rpp_controller", **kwargs)
@@ -126,12 +160,20 @@ class ControllerNode(Node):
         self.params = ParameterTable(self, parameter_specs(), self._build, self._on_change)
         self.law_state: Any = None
         self._seed_pending = True            # seed the law's state from the next measurement
-        self._pending: tuple[int, np.ndarray, np.ndarray] | None = None  # (stamp, q, qdot) awaiting its wrench
-        self._wrenches: dict[int, np.ndarray] = {}   # h_e by the stamp of its state
+        self._pending: _Pending | None = None
+        self._wrenches: dict[int, np.ndarray] = {}   # h_e by the stamp of its state, for states to come
+        self._last_h_e: np.ndarray | None = None     # the h_e of the last state answered
+        self._answered_stamp = -1
         self._last_stamp = -1
-        self._topic_reference: Reference | None = None   # reference.type topic: the latest (until then: hold)
+        # reference.type topic: the reference in force (until the first one: hold), the
+        # references of a synchronised topic by stamp, and when the last one arrived (wall).
+        self._topic_reference: Reference | None = None
+        self._topic_references: dict[int, Reference] = {}
+        self._topic_reference_wall = time.monotonic()
+        self._topic_reference_stale = False
         self.commands_sent = 0
         self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
+        self._reference_throttle = topics.SimTimeThrottle(self.params.values["reference.topic_rate"])
         self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
         self.reference_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_REFERENCE)
         self.error_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ERROR)
@@ -143,11 +185,11 @@ class ControllerNode(Node):
         self._state_codecs: dict[tuple[str, ...], cdr.JointStateCodec] = {}
         topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state, raw=True)
         topics.stream_subscription(self, JointState, topics.REFERENCE_COMMAND, self._on_reference)
-        self.create_subscription(MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND,
-                                 self._on_cartesian_reference, topics.STREAM_QOS)
+        topics.stream_subscription(self, MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND,
+                                   self._on_cartesian_reference)
         self._wrench_sub: Any = None
-        self._wrench_watchdog: Any = None
         self._update_wrench_subscription(self.params.config.law)
+        self.create_timer(WATCHDOG_PERIOD_S, self._watchdog)
 
     def _build(self, values: Mapping[str, Any]) -> ControllerConfig:
         if self.model is None:
@@ -157,6 +199,8 @@ class ControllerNode(Node):
     def _on_change(self, config: ControllerConfig, changed: set[str]) -> None:
         if "state_publish_rate" in changed:
             self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
+        if "reference.topic_rate" in changed:
+            self._reference_throttle = topics.SimTimeThrottle(self.params.values["reference.topic_rate"])
         if "controller" in changed or changed & {f"{config.law.name}.{n}" for n in config.law.reseed_on}:
             self._seed_pending = True
         if "controller" in changed:
@@ -165,30 +209,53 @@ class ControllerNode(Node):
 
     def _update_wrench_subscription(self, law: ControlLaw) -> None:
         """Follow /rpp/contact_wrench only while the law reads h_e: each message costs an
-        executor turn, 1000 a second. A state waiting for a wrench that does not come
-        (the subscription was just created) is answered with the last known h_e after
-        WRENCH_WAIT_S, with a warning, so that a lockstep run never stalls."""
+        executor turn, 1000 a second. The writer keeps its history for late readers
+        (WRENCH_QOS), so the state being answered at a switch gets its own wrench."""
         if law.needs_wrench and self._wrench_sub is None:
-            self._wrench_sub = topics.stream_subscription(self, WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench)
-            self._wrench_watchdog = self.create_timer(WRENCH_WAIT_S, self._answer_stalled_state)
+            self._wrench_sub = topics.stream_subscription(self, WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench,
+                                                          qos=topics.WRENCH_QOS)
         elif not law.needs_wrench and self._wrench_sub is not None:
             self.destroy_subscription(self._wrench_sub)
-            self.destroy_timer(self._wrench_watchdog)
-            self._wrench_sub = self._wrench_watchdog = None
+            self._wrench_sub = None
             self._wrenches.clear()
-        if not law.needs_wrench and self._pending is not None:
-            pending, self._pending = self._pending, None
-            self._control(*pending)
+            self._last_h_e = None
+        self._answer_if_ready()
 
-    def _answer_stalled_state(self) -> None:
-        if self._pending is None or time.monotonic() - self._pending_since < WRENCH_WAIT_S:
-            return
-        pending, self._pending = self._pending, None
-        stamp = pending[0]
-        self._wrenches[stamp] = self._wrenches[max(self._wrenches)] if self._wrenches else np.zeros(3)
-        self.get_logger().warning(f"no {topics.CONTACT_WRENCH} for the state at t = {stamp * 1e-9:.3f} s: "
-                                  "using the last known h_e")
-        self._control(*pending)
+    def _watchdog(self) -> None:
+        """A state waiting for a wrench that does not come is answered with the last known h_e
+        after WRENCH_WAIT_S (WRENCH_MATCH_WAIT_S while the subscription has delivered none),
+        with a warning, so that a lockstep run never stalls on it. A state waiting for its synchronised reference is
+        not: the outer loop is part of the run, and its absence an error, logged once (the
+        simulator then stops the run for want of a command). A free-running reference topic
+        that has gone quiet is held, with a warning."""
+        now, pending = time.monotonic(), self._pending
+        timeout = self.params.values["reference.topic_timeout"]
+        # Until the new subscription has delivered a first wrench (matching takes a moment, and
+        # then brings the writer's history), waiting is better than answering with no h_e at all.
+        wait = WRENCH_WAIT_S if self._last_h_e is not None else WRENCH_MATCH_WAIT_S
+        if pending is not None and self.params.config.law.needs_wrench and pending.stamp not in self._wrenches \
+                and now - pending.since >= wait:
+            self._wrenches[pending.stamp] = np.zeros(3) if self._last_h_e is None else self._last_h_e
+            self.get_logger().warning(f"no {topics.CONTACT_WRENCH} for the state at t = {pending.stamp * 1e-9:.3f} s: "
+                                      "using the last known h_e")
+            self._answer_if_ready()
+        pending = self._pending
+        if pending is not None and pending.needs_reference and not pending.reported and now - pending.since > timeout:
+            pending.reported = True
+            self.get_logger().error(
+                f"no reference on {self._reference_topic()} for the state at t = {pending.stamp * 1e-9:.3f} s "
+                f"within {timeout:g} s (reference.topic_rate = {self.params.values['reference.topic_rate']:g} Hz): "
+                "is the node that publishes it (e.g. the admittance outer loop rpp_admittance) running?")
+        free_running = self.params.config.reference is None and self.params.values["reference.topic_rate"] == 0
+        if free_running and self._topic_reference is not None and not self._topic_reference_stale \
+                and now - self._topic_reference_wall > timeout:
+            self._topic_reference_stale = True
+            self.get_logger().warning(f"no new reference on {self._reference_topic()} for {timeout:g} s: "
+                                      "holding the last one")
+
+    def _reference_topic(self) -> str:
+        space = self.params.values["reference.space"]
+        return topics.CARTESIAN_REFERENCE_COMMAND if space == "operational" else topics.REFERENCE_COMMAND
 
     # --- inputs ----------------------------------------------------------------
     def _on_reference(self, msg: JointState) -> None:
@@ -198,8 +265,8 @@ class ControllerNode(Node):
             self.get_logger().warning(f"dropped reference: {exc}", throttle_duration_sec=1.0)
             return
         zero = np.zeros(self.model.nq)
-        self._topic_reference = JointReference(
-            a["position"], zero if a["velocity"] is None else a["velocity"], zero if a["effort"] is None else a["effort"])
+        self._take_reference(convert.time_ns(msg.header.stamp), JointReference(
+            a["position"], zero if a["velocity"] is None else a["velocity"], zero if a["effort"] is None else a["effort"]))
 
     def _on_cartesian_reference(self, msg: MultiDOFJointTrajectory) -> None:
         try:
@@ -208,16 +275,25 @@ class ControllerNode(Node):
         except (convert.MessageError, ValueError) as exc:
             self.get_logger().warning(f"dropped Cartesian reference: {exc}", throttle_duration_sec=1.0)
             return
-        self._topic_reference = CartesianReference(x, xdot, xddot)
+        self._take_reference(convert.time_ns(msg.header.stamp), CartesianReference(x, xdot, xddot))
+
+    def _take_reference(self, stamp: int, ref: Reference) -> None:
+        """A reference from a topic: in force at once (free-running), or kept by its stamp
+        for the state it answers (``reference.topic_rate`` > 0: lockstep with an outer loop)."""
+        self._topic_reference_wall, self._topic_reference_stale = time.monotonic(), False
+        if self.params.values["reference.topic_rate"] == 0:
+            self._topic_reference = ref
+            return
+        self._topic_references[stamp] = ref
+        while len(self._topic_references) > 100:
+            self._topic_references.pop(next(iter(self._topic_references)))
+        self._answer_if_ready()
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
         stamp = convert.time_ns(msg.header.stamp)
-        self._wrenches[stamp] = convert.wrench_force(msg)
-        while len(self._wrenches) > 100:
-            self._wrenches.pop(next(iter(self._wrenches)))
-        if self._pending is not None and self._pending[0] == stamp:
-            pending, self._pending = self._pending, None
-            self._control(*pending)
+        if stamp > self._answered_stamp:       # an older one (e.g. the writer's history) answers nothing
+            self._wrenches[stamp] = convert.wrench_force(msg)
+            self._answer_if_ready()
 
     def _on_state(self, data: bytes) -> None:
         """A joint state, as CDR bytes (decoded here: cheaper than a message object)."""
@@ -226,20 +302,41 @@ class ControllerNode(Node):
         except convert.MessageError as exc:
             self.get_logger().warning(f"ignored joint state: {exc}", throttle_duration_sec=1.0)
             return
-        if stamp < self._last_stamp:   # the simulator was reset: wrenches "from the future" are stale
+        if stamp < self._last_stamp:   # the simulator was reset: inputs "from the future" are stale
             self._wrenches = {k: v for k, v in self._wrenches.items() if k <= stamp}
+            self._answered_stamp = -1
+            self._topic_references = {k: v for k, v in self._topic_references.items() if k <= stamp}
         self._last_stamp = stamp
-        if self.params.config.law.needs_wrench and stamp not in self._wrenches:
-            self._pending = (stamp, a["position"], a["velocity"])   # computed when its wrench arrives
-            self._pending_since = time.monotonic()
+        synced = self.params.config.reference is None and self.params.values["reference.topic_rate"] > 0
+        self._pending = _Pending(stamp, a["position"], a["velocity"],
+                                 synced and self._reference_throttle.due(stamp), time.monotonic())
+        self._answer_if_ready()
+
+    def _answer_if_ready(self) -> None:
+        """Answer the pending state once its wrench and its reference (where needed) are in."""
+        pending = self._pending
+        if pending is None:
             return
-        self._control(stamp, a["position"], a["velocity"])
+        if self.params.config.law.needs_wrench and pending.stamp not in self._wrenches:
+            return
+        if pending.needs_reference:
+            if pending.stamp not in self._topic_references:
+                return
+            self._topic_reference = self._topic_references[pending.stamp]
+        self._pending = None
+        self._control(pending.stamp, pending.q, pending.qdot)
 
     # --- the control step ------------------------------------------------------
     def _control(self, stamp: int, q: np.ndarray, qdot: np.ndarray) -> None:
         cfg = self.params.config
         t = stamp * 1e-9
-        state = RobotState(t, q, qdot, self._wrenches.get(stamp, np.zeros(3)))
+        h_e = self._wrenches.pop(stamp, None)
+        if h_e is not None:
+            self._last_h_e = h_e
+        if len(self._wrenches) > 10:           # wrenches of states that never came (or came unanswered)
+            self._wrenches = {k: v for k, v in self._wrenches.items() if k > stamp}
+        self._answered_stamp = stamp
+        state = RobotState(t, q, qdot, np.zeros(3) if h_e is None else h_e)
         if self._seed_pending:
             self.law_state = cfg.law.initial_state(self.model, state, cfg.gains, cfg.options)
             self._seed_pending = False

@@ -35,14 +35,14 @@ from typing import Any, Callable
 import numpy as np
 import rclpy
 import yaml
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import Log, SetParametersResult
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rpp_msgs_py import topics
+from rpp_msgs_py import convert, topics
 from rpp_msgs_py.bag import read_bag
 from rpp_msgs_py.dds import DomainLease, configure_middleware, localhost_env
 from rpp_msgs_py.executor import StreamExecutor
@@ -53,10 +53,13 @@ from .scenario import Scenario
 RUN_TOPICS = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
               topics.ROBOT_DESCRIPTION, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR,
               topics.CONTROLLER_STATE, topics.SIM_STATUS, topics.REFERENCE_COMMAND,
-              topics.CARTESIAN_REFERENCE_COMMAND, topics.PARAMETER_EVENTS, topics.ROSOUT)
+              topics.CARTESIAN_REFERENCE_COMMAND, topics.ADMITTANCE_STATE, topics.ADMITTANCE_REFERENCE_COMMAND,
+              topics.PARAMETER_EVENTS, topics.ROSOUT)
 
 NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.controller_node",
-                "rpp_recorder": "rpp_msgs_py.recorder_node"}
+                "rpp_admittance": "rpp_control.admittance_node", "rpp_recorder": "rpp_msgs_py.recorder_node"}
+#: The order nodes start in (the simulator last: it starts the run once its readers are there).
+START_ORDER = ("rpp_recorder", "rpp_controller", "rpp_admittance", "rpp_sim")
 
 
 class RunError(RuntimeError):
@@ -124,7 +127,7 @@ class RunResult:
 #: The JointState topics of a run and their keys in :attr:`RunResult.signals`.
 JOINT_SIGNALS = {topics.JOINT_STATES: "joint_states", topics.EFFORT_COMMAND: "effort_command",
                  topics.CONTROLLER_REFERENCE: "controller_reference", topics.CONTROLLER_ERROR: "controller_error",
-                 topics.CONTROLLER_STATE: "controller_state"}
+                 topics.CONTROLLER_STATE: "controller_state", topics.ADMITTANCE_STATE: "admittance_state"}
 
 
 def _stamps(messages: list) -> np.ndarray:
@@ -145,6 +148,10 @@ def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
         rows = [m for _, m in messages.get(topic, [])]
         out[key] = {"t": _stamps(rows), **{f: np.array([list(getattr(r, f)) for r in rows], dtype=float)
                                              for f in ("position", "velocity", "effort")}}
+    frames = [m for _, m in messages.get(topics.CARTESIAN_REFERENCE_COMMAND, [])]
+    out["cartesian_reference"] = {"t": _stamps(frames), **{
+        key: np.array([convert.cartesian_arrays(m, topics.FRAME0)[i] for m in frames]).reshape(-1, 3)
+        for i, key in enumerate(("x", "xdot", "xddot"))}}
     wrenches = [m for _, m in messages.get(topics.CONTACT_WRENCH, [])]
     out["contact_wrench"] = {
         "t": _stamps(wrenches),
@@ -160,13 +167,33 @@ def _params_file(scenario: Scenario, duration: float, path: Path, processes: boo
                          f"'{robots['rpp_controller']}' differ: the controller must model the robot simulated")
     sim = {"duration": duration, "min_subscribers": 2, **scenario.node_parameters("rpp_sim"), "start_paused": True}
     sim["exit_on_done"] = processes
+    if "rpp_admittance" in scenario.nodes:
+        _check_outer_loop(scenario)
     doc = {
         "rpp_sim": {"ros__parameters": sim},
-        "rpp_controller": {"ros__parameters": scenario.node_parameters("rpp_controller")},
+        **{node: {"ros__parameters": scenario.node_parameters(node)} for node in scenario.nodes if node != "rpp_sim"},
         "rpp_recorder": {"ros__parameters": {"output": str(bag), "topics": list(RUN_TOPICS)}},
     }
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
+
+
+def _check_outer_loop(scenario: Scenario) -> None:
+    """An admittance run needs the controller to follow the outer loop's compliant frame
+    (reference.type topic in frame 0) and, in lockstep, to wait for it at the outer loop's
+    rate, so that the run is reproducible: refuse a scenario that does not say so."""
+    ctrl, outer = scenario.node_parameters("rpp_controller"), scenario.node_parameters("rpp_admittance")
+    sim = scenario.node_parameters("rpp_sim")
+    if ctrl.get("reference.type") != "topic" or ctrl.get("reference.space") != "operational":
+        raise ValueError(f"scenario '{scenario.name}' runs rpp_admittance: rpp_controller must follow its compliant "
+                         "frame (reference.type: topic, reference.space: operational)")
+    step_rate = 1.0 / float(sim.get("dt", 1e-3))
+    outer_rate = float(outer.get("rate", 0.0)) or step_rate
+    inner_rate = float(ctrl.get("reference.topic_rate", 0.0))
+    if sim.get("mode", "lockstep") == "lockstep" and abs(min(inner_rate, step_rate) - min(outer_rate, step_rate)) > 1e-9:
+        raise ValueError(f"scenario '{scenario.name}': in lockstep rpp_controller.reference.topic_rate "
+                         f"({inner_rate:g} Hz) must be the outer loop's rate ({outer_rate:g} Hz: rpp_admittance.rate, "
+                         "0 meaning every step), or the controller does not wait for the compliant frame")
 
 
 class LiveRun:
@@ -186,6 +213,8 @@ class LiveRun:
         self._clients: dict[tuple[str, str], Any] = {}
         self.probe = rclpy.create_node(f"rpp_harness_probe_{os.getpid()}", context=self.context)
         self.probe.create_subscription(String, topics.SIM_STATUS, self._on_status, topics.LATCHED_QOS)
+        self.errors: list[str] = []      # what the nodes logged as errors: the why of a failed run
+        self.probe.create_subscription(Log, topics.ROSOUT, self._on_log, 100)
         self.executor.add_node(self.probe)
         self.params_file = _params_file(scenario, duration, bag.with_suffix(".params.yaml"), processes, bag)
         self._started = time.monotonic()
@@ -198,9 +227,10 @@ class LiveRun:
 
     # --- start / stop ------------------------------------------------------------
     def _start_nodes(self) -> None:
+        names = [n for n in START_ORDER if n == "rpp_recorder" or n in self.scenario.nodes]
         if self.processes:
             env = localhost_env(self.harness.domain_id)
-            for name in ("rpp_recorder", "rpp_controller", "rpp_sim"):
+            for name in names:
                 self.procs[name] = subprocess.Popen(
                     [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file", str(self.params_file)],
                     env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -208,10 +238,14 @@ class LiveRun:
         from rpp_msgs_py.recorder_node import RecorderNode
         from rpp_sim.sim_node import SimNode
 
+        from .admittance_node import AdmittanceNode
         from .controller_node import ControllerNode
 
+        classes = {"rpp_recorder": RecorderNode, "rpp_controller": ControllerNode, "rpp_admittance": AdmittanceNode,
+                   "rpp_sim": SimNode}
         doc = yaml.safe_load(self.params_file.read_text())
-        for name, cls in (("rpp_recorder", RecorderNode), ("rpp_controller", ControllerNode), ("rpp_sim", SimNode)):
+        for name in names:
+            cls = classes[name]
             overrides = [Parameter(k, value=v) for k, v in doc[name]["ros__parameters"].items()]
             node = cls(context=self.context, parameter_overrides=overrides)
             self.nodes[name] = node
@@ -219,13 +253,19 @@ class LiveRun:
 
     def _start_when_recording(self) -> None:
         """The simulator starts paused; resume it once the recorder reads every stream of the run."""
-        streams = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
-                   topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR)
+        streams = [topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
+                   topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR]
+        # (reader, topic): the recorder reads every stream; an outer loop's frame reaches the controller
+        readers = [("rpp_recorder", topic) for topic in streams]
+        if "rpp_admittance" in self.scenario.nodes:
+            readers += [("rpp_recorder", topics.CARTESIAN_REFERENCE_COMMAND), ("rpp_recorder", topics.ADMITTANCE_STATE),
+                        ("rpp_controller", topics.CARTESIAN_REFERENCE_COMMAND),
+                        ("rpp_admittance", topics.CONTACT_WRENCH)]
 
         def recorder_ready() -> bool:
             return self.status["status"] == "paused" and all(
-                any(info.node_name == "rpp_recorder" for info in self.probe.get_subscriptions_info_by_topic(topic))
-                for topic in streams)
+                any(info.node_name == node for info in self.probe.get_subscriptions_info_by_topic(topic))
+                for node, topic in readers)
 
         self.spin_until(recorder_ready)
         settle = time.monotonic() + 0.2   # graph information precedes endpoint matching by a little
@@ -241,6 +281,14 @@ class LiveRun:
     def _on_status(self, msg: String) -> None:
         self.status = json.loads(msg.data)
 
+    def _on_log(self, msg: Log) -> None:
+        if msg.level >= Log.ERROR and msg.name in self.scenario.nodes:
+            self.errors.append(f"{msg.name}: {msg.msg}")
+
+    def _failure(self, what: str) -> RunError:
+        said = "".join(f"\n  {line}" for line in dict.fromkeys(self.errors))
+        return RunError(what + (f"\nthe nodes said:{said}" if said else ""))
+
     @property
     def finished(self) -> bool:
         return self.status["status"] in ("done", "failed")
@@ -251,7 +299,7 @@ class LiveRun:
                 continue
             sim_ended_the_run = name == "rpp_sim" and (proc.returncode == 0 or self.finished)
             if not sim_ended_the_run:
-                raise RunError(f"node {name} exited with code {proc.returncode}:\n{proc.stdout.read()[-3000:]}")
+                raise self._failure(f"node {name} exited with code {proc.returncode}:\n{proc.stdout.read()[-3000:]}")
         if time.monotonic() - self._started > self.timeout:
             raise RunError(f"run of '{self.scenario.name}' did not finish within {self.timeout:.0f} s wall time "
                            f"(sim time {self.sim_time:.3f} s, status {self.status})")
@@ -262,7 +310,8 @@ class LiveRun:
             self.executor.spin_once(timeout_sec=0.01)
             self._check_alive()
             if self.status["status"] == "failed":
-                raise RunError(f"simulator failed: {self.status.get('reason', '')}")
+                self.executor.spin_once(timeout_sec=0.05)      # the last log lines
+                raise self._failure(f"simulator failed: {self.status.get('reason', '')}")
 
     def spin_until_sim_time(self, t: float) -> None:
         """Spin until sim time reaches ``t`` (or the run ends). /clock is followed only
@@ -338,7 +387,7 @@ class LiveRun:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-        for name in ("rpp_sim", "rpp_controller", "rpp_recorder"):
+        for name in reversed(START_ORDER):
             node = self.nodes.pop(name, None)
             if node is not None:
                 if name == "rpp_recorder":

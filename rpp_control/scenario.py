@@ -9,6 +9,8 @@ Schema (files in ``config/scenarios/`` or any path)::
       ros__parameters: {dt: 0.001, q0: [0.0, 0.0, 0.0], ...}
     rpp_controller:
       ros__parameters: {controller: joint_pd, joint_pd.kp: [400.0, 380.0, 250.0], ...}
+    rpp_admittance:                    # optional: the admittance outer loop runs only if named
+      ros__parameters: {k_pt: [1.0, 1.0, 1.0], ...}
 
 Overrides (``rpp run --set``) are ``node.param=value`` with a YAML value, e.g.
 ``rpp_controller.joint_pd.kp=[500,380,250]``, or ``duration=2``.
@@ -25,9 +27,10 @@ import yaml
 
 from rpp_sim.description import config_dir
 
-NODES = ("rpp_sim", "rpp_controller")
+NODES = ("rpp_sim", "rpp_controller")          # every run has them
+OPTIONAL_NODES = ("rpp_admittance",)           # a run has them when its scenario names them
 DEFAULT_SCENARIO = "exp1_joint_pd_step"
-_TOP_KEYS = {"name", "description", "duration", *NODES}
+_TOP_KEYS = {"name", "description", "duration", *NODES, *OPTIONAL_NODES}
 
 
 def scenario_dir() -> Path:
@@ -62,7 +65,7 @@ class Scenario:
         if unknown:
             raise ValueError(f"{source}: unknown keys {unknown}; a scenario has {sorted(_TOP_KEYS)}")
         params = {}
-        for node in NODES:
+        for node in NODES + tuple(n for n in OPTIONAL_NODES if n in data):
             section = data.get(node) or {}
             if set(section) - {"ros__parameters"}:
                 raise ValueError(f"{source}: '{node}' must hold only 'ros__parameters'")
@@ -84,11 +87,17 @@ class Scenario:
                 out.duration = float(value)
                 continue
             node, _, param = key.partition(".")
-            if node not in NODES or not param:
+            if node not in out.parameters or not param:
                 raise ValueError(f"override '{item}': the key must be duration or <node>.<param> "
-                                 f"with node one of {list(NODES)}")
+                                 f"with node one of {list(out.parameters)} (the nodes this scenario runs)")
             out.parameters[node][param] = value
         return out
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
+        """The nodes this scenario runs besides the recorder: always rpp_sim and
+        rpp_controller, and the optional ones it names."""
+        return tuple(self.parameters)
 
     def node_parameters(self, node: str) -> dict[str, Any]:
         return dict(self.parameters.get(node, {}))

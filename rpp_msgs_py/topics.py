@@ -22,6 +22,8 @@ REFERENCE_COMMAND = "/rpp/reference_command"          # input: joint references 
 CARTESIAN_REFERENCE_COMMAND = "/rpp/cartesian_reference_command"   # input: frame-0 references from a user node
 CONTROLLER_REFERENCE = "/rpp/controller/reference"    # output: the reference the law tracks
 CONTROLLER_ERROR = "/rpp/controller/error"            # output: the law's tracking error
+ADMITTANCE_REFERENCE_COMMAND = "/rpp/admittance/reference_command"  # input: the outer loop's nominal x_d
+ADMITTANCE_STATE = "/rpp/admittance/state"            # output: the outer loop's z = x_d - x_t, zdot
 CONTROLLER_STATE = "/rpp/controller/state"            # output: a law's own state (pi_hat, x_F, ...)
 SIM_STATUS = "/rpp/sim/status"
 PARAMETER_EVENTS = "/parameter_events"
@@ -34,23 +36,28 @@ FRAME0_AXES = ("x", "y", "z")
 
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+#: The contact wrench: a stream whose writer keeps its history for readers that join late,
+#: so that a controller switching to a law that reads h_e gets the wrench of the state it is
+#: answering (published before its subscription existed) and the switch stays bumpless.
+WRENCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-def stream_publisher(node: Any, msg_type: type, topic: str) -> Any:
+def stream_publisher(node: Any, msg_type: type, topic: str, qos: QoSProfile = STREAM_QOS) -> Any:
     """A publisher of a 1 kHz stream (STREAM_QOS) without QoS event handlers: rclpy's
     defaults (warnings on incompatible QoS) add a wait-set entry each, paid on every
     executor turn; the streams' QoS is fixed here, so there is nothing to warn about."""
-    return node.create_publisher(msg_type, topic, STREAM_QOS,
+    return node.create_publisher(msg_type, topic, qos,
                                  event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
 
 def stream_subscription(node: Any, msg_type: type, topic: str, callback: Callable[[Any], None],
-                        raw: bool = False) -> Any:
+                        raw: bool = False, qos: QoSProfile = STREAM_QOS) -> Any:
     """A subscription to a 1 kHz stream; see :func:`stream_publisher`. ``raw``: the
     callback gets the CDR bytes (see :mod:`rpp_msgs_py.cdr`)."""
-    return node.create_subscription(msg_type, topic, callback, STREAM_QOS, raw=raw,
+    return node.create_subscription(msg_type, topic, callback, qos, raw=raw,
                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
 

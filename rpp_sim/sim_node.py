@@ -83,11 +83,21 @@ def parameter_specs() -> list[ParamSpec]:
         floats_spec("qdot0", (), f"initial joint velocities ({per_joint})"),
         floats_spec("torque_limit", (), f"per-joint saturation |tau| <= limit, 0: none ({per_joint})",
                     minimum=0.0),
-        ParamSpec("wall.enabled", "bool", d.wall.enabled, "contact wall x0 = wall.x_wall on or off (robot rpp "
-                  "only: it needs the end-effector kinematics)"),
-        float_spec("wall.x_wall", d.wall.x_wall, "wall position along x of frame 0, m", minimum=-10, maximum=10),
-        float_spec("wall.stiffness", d.wall.stiffness, "wall stiffness K, N/m", minimum=0.0, maximum=1e7),
-        float_spec("wall.damping", d.wall.damping, "wall damping, N s/m", minimum=0.0, maximum=1e5),
+        ParamSpec("wall.enabled", "bool", d.wall.enabled, "contact wall on or off: the plane normal to frame-0 "
+                  "axis wall.axis at wall.position, the environment on wall.side (robot rpp only: it needs the "
+                  "end-effector kinematics)"),
+        ParamSpec("wall.axis", "str", d.wall.axis, "the frame-0 axis the wall is normal to (y0 is vertical, up)",
+                  choices=Wall.AXES),
+        float_spec("wall.position", d.wall.position, "wall position along wall.axis of frame 0, m", minimum=-10,
+                   maximum=10),
+        ParamSpec("wall.side", "str", d.wall.side, "where the environment is: above (axis coordinate > "
+                  "wall.position, pushing the end effector back towards lower values) or below (the mirror)",
+                  choices=Wall.SIDES),
+        float_spec("wall.stiffness", d.wall.stiffness, "wall stiffness K, N/m (stable over the whole range: beyond "
+                   "half the explicit bound, (K dt^2 + 2 D dt) / m_eff = 2, i.e. K = 8.1e4 N/m along x or y at "
+                   "dt = 1 ms, the contact is integrated linearly implicitly)", minimum=0.0, maximum=1e7),
+        float_spec("wall.damping", d.wall.damping, "wall damping D, N s/m (stable over the whole range, as for "
+                   "wall.stiffness)", minimum=0.0, maximum=1e5),
         ParamSpec("disturbance.kind", "str", d.disturbance.kind, "input torque disturbance",
                   choices=Disturbance.KINDS),
         floats_spec("disturbance.amplitude", (), f"per-joint amplitude or std dev ({per_joint})", minimum=0.0),
@@ -128,7 +138,8 @@ def sim_config(values: Mapping[str, Any], nq: int = len(JOINT_NAMES)) -> SimConf
 
     return SimConfig(
         dt=values["dt"], q0=per_joint("q0"), qdot0=per_joint("qdot0"), torque_limit=per_joint("torque_limit"),
-        wall=Wall(values["wall.enabled"], values["wall.x_wall"], values["wall.stiffness"], values["wall.damping"]),
+        wall=Wall(values["wall.enabled"], axis=values["wall.axis"], position=values["wall.position"],
+                  side=values["wall.side"], stiffness=values["wall.stiffness"], damping=values["wall.damping"]),
         disturbance=Disturbance(values["disturbance.kind"], per_joint("disturbance.amplitude"),
                                 values["disturbance.omega"], values["disturbance.seed"]),
     )
@@ -148,7 +159,7 @@ class SimNode(Node):
         self._kinematics: RppModel | None = self.model if isinstance(self.model, RppModel) else None
 
         self.state_pub = topics.stream_publisher(self, JointState, topics.JOINT_STATES)
-        self.wrench_pub = topics.stream_publisher(self, WrenchStamped, topics.CONTACT_WRENCH)
+        self.wrench_pub = topics.stream_publisher(self, WrenchStamped, topics.CONTACT_WRENCH, topics.WRENCH_QOS)
         # Created for every robot, though only the RPP arm publishes a pose: the harness waits
         # until the recorder reads each stream topic, and the recorder subscribes only to
         # topics that have a publisher. /rpp/contact_wrench stays zeros without a wall.

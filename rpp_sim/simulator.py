@@ -1,7 +1,8 @@
 """The simulated arm: fixed-step integration of the full model of section 4.3,
 B qdd + C qd + F_v qd + F_s sign(qd) + g = tau - J^T h_e, with joint limits as
 stops, optional torque saturation, a seeded input disturbance and the contact
-environment of the interaction experiments (a spring-damper wall x0 = x_wall).
+environment of the interaction experiments (a spring-damper wall: a plane normal to
+one frame-0 axis, :class:`Wall`).
 
 Plain numpy + Pinocchio (through :class:`~rpp_sim.model.ArmModel`): the ROS node
 in :mod:`rpp_sim.sim_node` only converts messages and calls :meth:`Simulation.step`.
@@ -23,20 +24,89 @@ Array = np.ndarray
 
 @dataclass(frozen=True)
 class Wall:
-    """The plane x0 = ``x_wall`` in frame 0, pushing back with ``stiffness`` (N/m) and
-    ``damping`` (N s/m) while the end effector is beyond it (x > x_wall). It can push, never pull."""
+    """The environment of the interaction experiments: the plane normal to frame-0 axis
+    ``axis`` at ``position`` (m), filling the half-space on ``side``: "above" (axis
+    coordinate > position; it pushes the end effector back towards lower values) or
+    "below" (the mirror). While the end effector is inside, by the penetration
+    p = x_axis - position ("above") or position - x_axis ("below"), it exerts on the
+    environment h_e = max(K p + D pdot, 0) n, n = +e_axis ("above") or -e_axis ("below"),
+    with K = ``stiffness`` (N/m) and D = ``damping`` (N s/m): it pushes, never pulls.
+    The report's wall is axis x, position 0.6, "above". Frame 0's y axis is vertical (up).
+
+    Stability at the step dt. The simulator's semi-implicit Euler applies the force of the
+    state at the start of each step (explicit). Along the normal the contact is a mass
+    m_eff on a spring-damper, m_eff = 1 / (n^T B_A^-1 n) = 1 / (u^T B^-1 u), u = J_A^T n,
+    and that scheme is stable while c = (K dt^2 + 2 D dt) / m_eff < 4. The smallest m_eff
+    over the workspace (B_A from ``operational_space``): m3 = 0.0405 kg along x (theta1 = 0
+    or pi: the wall pushes on link 3 alone through d3) and along y (theta1 = +-pi/2);
+    m2 + m3 = 1.1583 kg along z (through d2). At dt = 1 ms the explicit contact is thus
+    stable up to K = 4 m_eff / dt^2 = 1.62e5 N/m (D = 0) or D = 2 m_eff / dt = 81 N s/m
+    (K = 0) along x and y, 4.63e6 N/m or 2317 N s/m along z: the stiffness range
+    (up to 1e7 N/m) goes beyond that. So the step treats the spring and damper linearly
+    implicitly, by the fraction theta = max(0, 1 - 2 / c) of c at the current state
+    (:meth:`implicit_fraction`, :meth:`step_force`): up to half the explicit bound
+    (c <= 2: K <= 8.1e4 N/m along x, y at 1 ms; the report's K = 200 gives c = 0.005)
+    theta = 0 and the step is the explicit one, bit for bit; beyond, the stiffer the
+    wall the more implicit, and the contact is stable for any K, D >= 0 (the 1-D map's
+    spectral radius stays < 1 for c > 2 and K > 0, and at rest the force is K p exactly)."""
 
     enabled: bool = False
-    x_wall: float = 0.6
+    axis: str = "x"
+    position: float = 0.6
+    side: str = "above"
     stiffness: float = 200.0
     damping: float = 0.0
 
+    AXES = ("x", "y", "z")
+    SIDES = ("above", "below")
+
+    @property
+    def normal(self) -> Array:
+        """n (3,): the unit vector of h_e in frame 0, +e_axis ("above") or -e_axis ("below")."""
+        n = np.zeros(3)
+        n[self.AXES.index(self.axis)] = 1.0 if self.side == "above" else -1.0
+        return n
+
+    def penetration(self, x: Array) -> float:
+        """How far the end effector at ``x`` (frame 0) is inside the environment, m
+        (<= 0: outside, no contact)."""
+        coordinate = float(x[self.AXES.index(self.axis)])
+        return coordinate - self.position if self.side == "above" else self.position - coordinate
+
     def force(self, x: Array, xdot: Array) -> Array:
-        """h_e (3,): the force the end effector exerts on the environment, in frame 0."""
-        penetration = x[0] - self.x_wall
+        """h_e (3,): the force the end effector at (x, xdot) exerts on the environment, in frame 0."""
+        penetration = self.penetration(x)
         if not self.enabled or penetration <= 0.0:
             return np.zeros(3)
-        return np.array([max(self.stiffness * penetration + self.damping * xdot[0], 0.0), 0.0, 0.0])
+        n = self.normal
+        return n * max(self.stiffness * penetration + self.damping * float(n @ xdot), 0.0)
+
+    def stability_number(self, dt: float, mobility: float) -> float:
+        """c = (K dt^2 + 2 D dt) / m_eff, ``mobility`` = 1 / m_eff = u^T B^-1 u along the
+        normal: the explicit contact is stable for c < 4."""
+        return (self.stiffness * dt * dt + 2.0 * self.damping * dt) * mobility
+
+    def implicit_fraction(self, dt: float, mobility: float) -> float:
+        """theta in [0, 1): 0 (explicit) up to half the explicit bound, c <= 2; 1 - 2 / c beyond."""
+        c = self.stability_number(dt, mobility)
+        return 0.0 if c <= 2.0 else 1.0 - 2.0 / c
+
+    def step_force(self, x: Array, xdot: Array, dt: float, mobility: float, free_rate: float) -> Array:
+        """The h_e applied over a step of ``dt`` from (x, xdot): the force of the state
+        (:meth:`force`) blended with the force at the end of the step by ``implicit_fraction``,
+        f = K (p + theta dt pdot') + D (theta pdot' + (1 - theta) pdot), pdot' = free_rate -
+        dt mobility f the normal velocity at the end of the step (``free_rate`` is that
+        velocity without contact, J_A^T n . qdot'), solved for f (linear), then clipped at
+        0 (it pushes, never pulls). Contact is decided at the start of the step."""
+        theta = self.implicit_fraction(dt, mobility)
+        penetration = self.penetration(x)
+        if theta == 0.0 or not self.enabled or penetration <= 0.0:
+            return self.force(x, xdot)
+        n = self.normal
+        k, d = self.stiffness, self.damping
+        gain = theta * (k * dt + d)
+        f = (k * penetration + (1.0 - theta) * d * float(n @ xdot) + gain * free_rate) / (1.0 + gain * dt * mobility)
+        return n * max(f, 0.0)
 
 
 @dataclass(frozen=True)
@@ -96,8 +166,15 @@ class SimConfig:
         if np.any(np.asarray(self.torque_limit) < 0):
             raise ValueError("torque_limit must be >= 0 (0 disables saturation)")
         w = self.wall
-        if not (np.isfinite(w.x_wall) and w.stiffness >= 0 and w.damping >= 0):
-            raise ValueError("wall needs a finite x_wall and stiffness, damping >= 0")
+        if w.axis not in Wall.AXES:
+            raise ValueError(f"wall.axis must be one of {Wall.AXES} (frame 0), got {w.axis!r}")
+        if w.side not in Wall.SIDES:
+            raise ValueError(f"wall.side must be one of {Wall.SIDES}, got {w.side!r}")
+        if not np.isfinite(w.position):
+            raise ValueError(f"wall.position must be a finite number (m), got {w.position}")
+        for parameter, number in (("wall.stiffness", w.stiffness), ("wall.damping", w.damping)):
+            if not (np.isfinite(number) and number >= 0):
+                raise ValueError(f"{parameter} must be finite and >= 0, got {number}")
         if w.enabled and not isinstance(model, RppModel):
             raise ValueError(f"wall.enabled: the contact wall needs the end-effector kinematics of the RPP arm; "
                              f"robot {robot} has none (set wall.enabled: false)")
@@ -117,9 +194,10 @@ def robot_name(model: ArmModel) -> str:
 
 class Simulation:
     """The arm's state and its fixed-step integrator (semi-implicit Euler: velocity
-    first, then position with the new velocity - stable for the stiff PD gains and
-    walls of the report at 1 ms). The state (``q``, ``qdot``, ``t``) changes only through
-    :meth:`step` and :meth:`reset`."""
+    first, then position with the new velocity - stable for the stiff PD gains of the
+    report at 1 ms; a stiff wall's spring and damper are treated linearly implicitly
+    along its normal, see :class:`Wall`). The state (``q``, ``qdot``, ``t``) changes only
+    through :meth:`step` and :meth:`reset`."""
 
     def __init__(self, model: ArmModel, config: SimConfig | None = None) -> None:
         self.model = model
@@ -133,6 +211,7 @@ class Simulation:
         self.step_count = 0
         self._rng = np.random.default_rng(self.config.disturbance.seed)
         self._h_e: Array | None = None     # h_e of the current state, computed once
+        self._ee: tuple[Array, Array] | None = None     # (x, J_A) of the current state, computed once
 
     @property
     def t(self) -> float:
@@ -145,6 +224,7 @@ class Simulation:
         limit = np.asarray(self.config.torque_limit, dtype=float)
         self._tau_max = np.where(limit > 0, limit, np.inf)     # saturation bounds (inf: none)
         self._h_e = None
+        self._ee = None
 
     def _kinematics(self) -> RppModel:
         """The model with end-effector kinematics (only the wall needs it; validate
@@ -153,16 +233,45 @@ class Simulation:
             raise TypeError(f"robot {robot_name(self.model)} has no end-effector kinematics")
         return self.model
 
+    def _end_effector(self) -> tuple[Array, Array]:
+        """(x, J_A) of the current state, computed once (the wall's kinematics)."""
+        if self._ee is None:
+            model = self._kinematics()
+            self._ee = (model.ee_position(self.q), model.analytical_jacobian(self.q))
+        return self._ee
+
     def contact_wrench(self) -> Array:
-        """h_e in frame 0 at the current state (a copy); zeros(3) without a wall."""
+        """h_e in frame 0 at the current state (a copy): :meth:`Wall.force` of the state;
+        zeros(3) without a wall. (A stiff wall's step applies :meth:`Wall.step_force`,
+        which differs from it only while the contact moves: at rest they are equal.)"""
         if self._h_e is None:
             wall = self.config.wall
             if not wall.enabled:      # no environment: skip the kinematics (any robot)
                 self._h_e = np.zeros(3)
             else:
-                model = self._kinematics()
-                self._h_e = wall.force(model.ee_position(self.q), model.ee_velocity(self.q, self.qdot))
+                x, j = self._end_effector()
+                self._h_e = wall.force(x, j @ self.qdot)
         return self._h_e.copy()
+
+    def _step_contact_force(self, tau: Array) -> Array:
+        """The h_e applied over the coming step under ``tau``: the state's
+        (:meth:`contact_wrench`), unless the wall is stiff for dt at this state
+        (:meth:`Wall.implicit_fraction` > 0), then :meth:`Wall.step_force`."""
+        h_e = self.contact_wrench()
+        wall = self.config.wall
+        if not wall.enabled:
+            return h_e
+        x, j = self._end_effector()
+        if wall.penetration(x) <= 0.0:
+            return h_e
+        model, dt = self.model, self.config.dt
+        u = j.T @ wall.normal                        # the normal's direction in joint space
+        qddot_free = model.forward_dynamics(self.q, self.qdot, tau)
+        # 1 / m_eff = u^T B^-1 u; forward dynamics is affine in the torque: B^-1 u is a difference.
+        mobility = float(u @ (qddot_free - model.forward_dynamics(self.q, self.qdot, tau - u)))
+        if wall.implicit_fraction(dt, mobility) == 0.0:
+            return h_e                               # the explicit step
+        return wall.step_force(x, j @ self.qdot, dt, mobility, float(u @ (self.qdot + dt * qddot_free)))
 
     def actuator_torque(self, tau_command: Array) -> Array:
         """The torque the actuators apply: command + disturbance, saturated per joint."""
@@ -181,10 +290,10 @@ class Simulation:
         if tau_command.shape != (self.model.nq,) or not np.isfinite(tau_command).all():
             raise ValueError(f"torque command must be {self.model.nq} finite numbers, got {tau_command!r}")
         tau = self.actuator_torque(tau_command)
-        h_e = self.contact_wrench()
-        tau_ext = -self._kinematics().analytical_jacobian(self.q).T @ h_e if h_e.any() else None
-        qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
         dt = self.config.dt
+        h_e = self._step_contact_force(tau)
+        tau_ext = -self._end_effector()[1].T @ h_e if h_e.any() else None
+        qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
         self.qdot = self.qdot + dt * qddot
         self.q = self.q + dt * self.qdot
         # Joint limits as inelastic stops: clamp and cancel the velocity into the stop.
@@ -193,5 +302,5 @@ class Simulation:
             self.q = np.clip(self.q, self.model.q_min, self.model.q_max)
             self.qdot = np.where((low & (self.qdot < 0)) | (high & (self.qdot > 0)), 0.0, self.qdot)
         self.step_count += 1
-        self._h_e = None
+        self._h_e = self._ee = None
         return tau

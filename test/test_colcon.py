@@ -33,7 +33,7 @@ from rpp_msgs_py.dds import PROFILES_VARIABLE, DomainLease, configure_middleware
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE = "rpp_control"
-EXECUTABLES = ("rpp_sim", "rpp_controller", "rpp_recorder", "rpp")
+EXECUTABLES = ("rpp_sim", "rpp_controller", "rpp_admittance", "rpp_recorder", "rpp")
 #: H_e^0 translation at q = (0.1, -0.1, 0.1) (theta1 rad, d2 m, d3 m), report HW1.
 Q_MODEL = (0.1, -0.1, 0.1)
 P_0E_EXPECTED = np.array([0.646753, 0.0648917, 0.36])

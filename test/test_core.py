@@ -26,6 +26,7 @@ def test_core_modules_import_without_rclpy():
     code = ("import sys; sys.modules['rclpy'] = None\n"
             "import rpp_sim.description, rpp_sim.model, rpp_sim.simulator, rpp_sim.derivation\n"
             "import rpp_control.laws, rpp_control.laws.joint, rpp_control.laws.operational, rpp_control.laws.adaptive\n"
+            "import rpp_control.laws.interaction, rpp_control.admittance\n"
             "import rpp_control.trajectory, rpp_control.scenario\n"
             "print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -105,11 +106,12 @@ def test_bad_references_are_rejected(cfg, message):
 
 
 def test_wall_pushes_back_only_beyond_it_and_at_rest_balances_a_constant_push():
-    wall = Wall(enabled=True, x_wall=0.6, stiffness=200.0)
+    wall = Wall(enabled=True, position=0.6, stiffness=200.0)
     assert not wall.force(np.array([0.59, 0, 0]), np.zeros(3)).any()
     assert np.allclose(wall.force(np.array([0.61, 0, 0]), np.zeros(3)), [2.0, 0, 0])
     # Push with 1 N along x through J^T while compensating gravity: rest at 5 mm penetration.
-    sim = Simulation(RppModel(), SimConfig(q0=(0.0, -0.1, 0.0), wall=Wall(True, 0.6, 200.0, 5.0)))
+    sim = Simulation(RppModel(), SimConfig(q0=(0.0, -0.1, 0.0),
+                                           wall=Wall(True, position=0.6, stiffness=200.0, damping=5.0)))
     for _ in range(4000):
         j = sim.model.analytical_jacobian(sim.q)
         sim.step(sim.model.gravity(sim.q) + j.T @ np.array([1.0, 0, 0]) - 2.0 * sim.qdot)
@@ -151,7 +153,7 @@ def test_bad_sim_configs_are_rejected(config, message):
 def test_the_core_type_checks():
     """mypy over the rclpy-free core (style: types on public functions, checked)."""
     core = ["rpp_sim/description.py", "rpp_sim/model.py", "rpp_sim/simulator.py", "rpp_sim/derivation.py",
-            "rpp_control/laws", "rpp_control/trajectory.py", "rpp_control/scenario.py"]
+            "rpp_control/laws", "rpp_control/admittance.py", "rpp_control/trajectory.py", "rpp_control/scenario.py"]
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent

@@ -177,7 +177,7 @@ def test_a_law_that_needs_h_e_gets_the_wrench_of_the_same_step(rpp_harness, monk
     scenario = Scenario.load("exp1_joint_pd_step").with_overrides([
         "rpp_controller.controller=test_wrench_echo", "rpp_controller.test_wrench_echo.kp=[400,380,250]",
         "rpp_controller.test_wrench_echo.kd=[30,40,15]", "rpp_controller.state_publish_rate=0",
-        "rpp_sim.wall.enabled=true", "rpp_sim.wall.x_wall=0.6",
+        "rpp_sim.wall.enabled=true", "rpp_sim.wall.position=0.6",
         "rpp_sim.wall.stiffness=200.0"])
     result = rpp_harness.run(scenario, duration=1.0)
     wrench, seen = result.signals["contact_wrench"], result.signals["controller_error"]
@@ -205,7 +205,8 @@ def test_a_run_bag_passes_the_mcap_checklist(rpp_harness):
         topics.CONTROLLER_REFERENCE: TopicSpec("sensor_msgs/msg/JointState", **stream),
         topics.CONTROLLER_ERROR: TopicSpec("sensor_msgs/msg/JointState", **stream),
         topics.CONTROLLER_STATE: TopicSpec("sensor_msgs/msg/JointState", **stream),
-        topics.CONTACT_WRENCH: TopicSpec("geometry_msgs/msg/WrenchStamped", **stream),
+        topics.CONTACT_WRENCH: TopicSpec("geometry_msgs/msg/WrenchStamped", reliability="reliable",
+                                         durability="transient_local"),
         topics.EE_POSE: TopicSpec("geometry_msgs/msg/PoseStamped", **stream),
         topics.CLOCK: TopicSpec("rosgraph_msgs/msg/Clock", **stream),
         topics.ROBOT_DESCRIPTION: TopicSpec("std_msgs/msg/String", **latched),

@@ -13,6 +13,25 @@ from rpp_sim.model import RppModel
 from ..trajectory import CartesianReference
 from .base import TUNING_OPTION, ControlLaw, GainSpec, LawOutput, OptionSpec, RobotState, tuned, tuning_gains
 
+Array = np.ndarray
+
+
+def task_space_torque(model: RppModel, q: Array, qdot: Array, xdd_command: Array, h_e: Array | None = None, *,
+                      jac: Array | None = None) -> Array:
+    """The resolved-acceleration torque that makes the end effector accelerate at
+    ``xdd_command`` (frame 0): tau = B(q) J_A^-1 (xdd_command - Jdot_A qdot) + n(q, qdot),
+    plus J_A^T h_e when the contact force h_e is given (it cancels the plant's -J_A^T h_e,
+    so that with an exact model xdd = xdd_command even in contact). Section 5.4, and the
+    inner loop of every interaction law of 5.6-5.9. ``jac``: J_A(q), if the caller has it.
+    """
+    if jac is None:
+        jac = model.analytical_jacobian(q)
+    a = xdd_command - model.analytical_jacobian_dot(q, qdot) @ qdot
+    tau = model.inertia(q) @ np.linalg.solve(jac, a) + model.nonlinear_effects(q, qdot)
+    if h_e is not None:
+        tau = tau + jac.T @ np.asarray(h_e, dtype=float)
+    return tau
+
 
 class OperationalPDGravity(ControlLaw):
     """Operational-space PD with gravity compensation (section 5.3):
@@ -72,6 +91,5 @@ class OperationalInverseDynamics(ControlLaw):
         jac = model.analytical_jacobian(q)
         xdot = jac @ qdot
         x_tilde, xdot_tilde = ref.x - model.ee_position(q), ref.xdot - xdot
-        a = ref.xddot + gains["kd"] * xdot_tilde + gains["kp"] * x_tilde - model.analytical_jacobian_dot(q, qdot) @ qdot
-        tau = model.inertia(q) @ np.linalg.solve(jac, a) + model.nonlinear_effects(q, qdot)
-        return LawOutput(tau, x_tilde, xdot_tilde)
+        xdd_command = ref.xddot + gains["kd"] * xdot_tilde + gains["kp"] * x_tilde
+        return LawOutput(task_space_torque(model, q, qdot, xdd_command, jac=jac), x_tilde, xdot_tilde)

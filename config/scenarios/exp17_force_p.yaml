@@ -1,0 +1,26 @@
+# Report experiment 17 (section 5.8, figure 19): force control with an inner position loop,
+# x_F = x_r + K_F (f_d - f_e) tracked by the impedance-like inner loop
+# M_d xdd + K_D xd + K_P x = K_P x_F. Departure from the report: x_r is the end-effector position when the
+# law is switched in (here the start, FK(0) = (0.55, 0, 0.46)), not the origin of frame 0, which would pull
+# the free axes out of the workspace. Wall x0 = 0.6, K = 2 N/m, f_d = 0.07 N along x.
+# At rest P: x = (x_r + K_F f_d + K_F K x_w) / (1 + K_F K) = 0.630952, f = 0.06190 N, short of f_d.
+name: exp17_force_p
+description: Force control with inner position loop (P), f_d = 0.07 N, K = 2 N/m
+duration: 8.0
+rpp_sim:
+  ros__parameters:
+    dt: 0.0005                           # the report's inner gains (M_d = 0.1, K_D = 200 along x) need it: at 1 ms h K_D / M_d = 2, unstable
+    wall.enabled: true
+    wall.axis: x
+    wall.position: 0.6
+    wall.side: above
+    wall.stiffness: 2.0
+rpp_controller:
+  ros__parameters:
+    controller: force
+    force.md: [0.1, 0.1, 1.0]
+    force.kp: [800.0, 800.0, 500.0]
+    force.kd: [200.0, 100.0, 50.0]
+    force.f_d: [0.07, 0.0, 0.0]
+    force.kf: [10.0, 0.0, 0.0]
+    force.ki: [0.0, 0.0, 0.0]
