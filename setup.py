@@ -17,7 +17,7 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml") + glob("config/*.urdf")),
         (f"share/{PACKAGE}/config/scenarios", glob("config/scenarios/*.yaml")),
     ],
-    install_requires=["setuptools", "numpy", "scipy", "pyyaml", "pin", "mcap", "mcap-ros2-support"],
+    install_requires=["setuptools", "numpy", "scipy", "pyyaml", "pin", "mcap", "mcap-ros2-support", "matplotlib"],
     extras_require={"test": ["pytest", "rosbags"]},
     zip_safe=False,
     maintainer="rpp_control maintainers",

@@ -14,7 +14,7 @@
     <child link="link"/>
     <origin xyz="0 0 0" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-100.0" upper="100.0" effort="1000.0" velocity="100.0"/>
+    <limit lower="-100.0" upper="100.0" effort="10.0" velocity="100.0"/>
     <dynamics damping="0.2" friction="0.0"/>
   </joint>
 </robot>

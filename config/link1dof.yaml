@@ -5,3 +5,4 @@ viscous: 0.2      # N m s/rad
 mass: 1.0         # kg
 com_distance: 0.2 # m, d: joint axis to centre of mass
 g: 9.81           # m/s^2
+effort_max: 10.0  # N m, the actuator's peak torque (URDF <limit effort>): 5x the gravity torque m g d

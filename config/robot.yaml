@@ -19,3 +19,11 @@ q_min: [-3.14, -0.40, -0.15]   # theta1 [rad], d2 [m], d3 [m]
 q_max: [3.14, 0.00, 0.15]
 fv: [0.0, 0.0, 0.0]            # viscous friction F_v (N m s/rad, N s/m)
 fs: [0.0, 0.0, 0.0]            # static (Coulomb) friction F_s (N m, N)
+# Actuator peak efforts (theta1 [N m], d2 [N], d3 [N]), the URDF's <limit effort>; rpp_sim
+# saturates to them unless its torque_limit says otherwise. theta1 lifts the arm: gravity
+# alone needs 7.24 N m at full reach, so 20 N m leaves ~2.8x for acceleration; d2 (horizontal)
+# moves links 2 and 3 (1.16 kg, 20 N: ~17 m/s^2); d3 carries link 3 (40 g, 0.4 N of gravity).
+# The report's trajectory-tracking experiments stay below them; its step responses (PD and
+# operational-space PD, impedance, force control) peak far above for a few ms and are run
+# unsaturated by their scenarios, as in the report.
+effort_max: [20.0, 20.0, 10.0]

@@ -20,7 +20,7 @@
     <child link="link1"/>
     <origin xyz="0.0 0.0 0.0" rpy="0.0 0.0 0.0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.14" upper="3.14" effort="1000.0" velocity="10.0"/>
+    <limit lower="-3.14" upper="3.14" effort="20.0" velocity="10.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <link name="frame1"/>
@@ -41,7 +41,7 @@
     <child link="link2"/>
     <origin xyz="0.4 0.0 0.0" rpy="0.0 0.0 0.0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-0.4" upper="0.0" effort="1000.0" velocity="10.0"/>
+    <limit lower="-0.4" upper="0.0" effort="20.0" velocity="10.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <link name="frame2"/>
@@ -62,7 +62,7 @@
     <child link="link3"/>
     <origin xyz="0.0 0.0 0.46" rpy="-1.5707963267948966 0.0 -1.5707963267948966"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-0.15" upper="0.15" effort="1000.0" velocity="10.0"/>
+    <limit lower="-0.15" upper="0.15" effort="10.0" velocity="10.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <link name="frame3"/>

@@ -23,6 +23,8 @@ import numpy as np
 if TYPE_CHECKING:
     from rpp_sim.model import ArmModel
 
+    from .harness import RunResult
+
 
 def _table(title: str, m: np.ndarray, rows: list[str] | None = None, cols: list[str] | None = None) -> str:
     m = np.atleast_2d(np.asarray(m, dtype=float))
@@ -119,6 +121,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"run failed: {exc}", file=sys.stderr)
         return 1
     s = result.summary()
+    rest = _rest_against_prediction(result)
+    if rest:
+        s["rest"] = rest
     if args.json:
         print(json.dumps(s, indent=2))
         return 0 if s["status"] == "done" else 1
@@ -131,7 +136,27 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"max |torque|      {fmt(s['max_torque'])}\n"
           f"dropped commands  {s['dropped_commands']}\n"
           f"bag               {s['bag']}")
+    if rest:
+        print(f"rest along {rest['axis']}       measured {rest['position']:.6f} m, {rest['force']:.5g} N; "
+              f"predicted {rest['predicted_position']:.6f} m, {rest['predicted_force']:.5g} N ({rest['law']})")
     return 0 if s["status"] == "done" else 1
+
+
+def _rest_against_prediction(result: "RunResult") -> dict | None:
+    """For an interaction run: the rest along the wall normal and the contact force, with
+    the analytic prediction (:mod:`rpp_control.rest_points`)."""
+    from rpp_sim.model import RppModel
+
+    from .rest_points import AXES, predict_run
+
+    predicted = predict_run(result.scenario, result.steps * float(result.scenario.parameters["rpp_sim"].get("dt", 1e-3)))
+    if predicted is None or len(result.q) == 0:
+        return None
+    i = AXES[predicted.axis]
+    force = result.signals["contact_wrench"]["force"]
+    return {"law": predicted.law, "axis": predicted.axis,
+            "position": float(RppModel().ee_position(result.q[-1])[i]), "force": float(force[-1, i]) if len(force) else 0.0,
+            "predicted_position": float(predicted.position), "predicted_force": float(predicted.force)}
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:

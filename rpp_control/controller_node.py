@@ -169,7 +169,7 @@ class ControllerNode(Node):
         # references of a synchronised topic by stamp, and when the last one arrived (wall).
         self._topic_reference: Reference | None = None
         self._topic_references: dict[int, Reference] = {}
-        self._topic_reference_wall = time.monotonic()
+        self._topic_reference_wall: float | None = None   # None: none has come yet
         self._topic_reference_stale = False
         self.commands_sent = 0
         self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
@@ -247,7 +247,7 @@ class ControllerNode(Node):
                 f"within {timeout:g} s (reference.topic_rate = {self.params.values['reference.topic_rate']:g} Hz): "
                 "is the node that publishes it (e.g. the admittance outer loop rpp_admittance) running?")
         free_running = self.params.config.reference is None and self.params.values["reference.topic_rate"] == 0
-        if free_running and self._topic_reference is not None and not self._topic_reference_stale \
+        if free_running and self._topic_reference_wall is not None and not self._topic_reference_stale \
                 and now - self._topic_reference_wall > timeout:
             self._topic_reference_stale = True
             self.get_logger().warning(f"no new reference on {self._reference_topic()} for {timeout:g} s: "

@@ -148,10 +148,17 @@ def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
         rows = [m for _, m in messages.get(topic, [])]
         out[key] = {"t": _stamps(rows), **{f: np.array([list(getattr(r, f)) for r in rows], dtype=float)
                                              for f in ("position", "velocity", "effort")}}
-    frames = [m for _, m in messages.get(topics.CARTESIAN_REFERENCE_COMMAND, [])]
-    out["cartesian_reference"] = {"t": _stamps(frames), **{
-        key: np.array([convert.cartesian_arrays(m, topics.FRAME0)[i] for m in frames]).reshape(-1, 3)
-        for i, key in enumerate(("x", "xdot", "xddot"))}}
+    # Cartesian references as published, in whatever frame (a malformed one has no point to show)
+    frames, points = [], []
+    for _, m in messages.get(topics.CARTESIAN_REFERENCE_COMMAND, []):
+        try:
+            points.append(convert.cartesian_arrays(m, m.header.frame_id))
+            frames.append(m)
+        except convert.MessageError:
+            continue
+    out["cartesian_reference"] = {"t": _stamps(frames), "frame_id": np.array([m.header.frame_id for m in frames]),
+                                  **{key: np.array([p[i] for p in points]).reshape(-1, 3)
+                                     for i, key in enumerate(("x", "xdot", "xddot"))}}
     wrenches = [m for _, m in messages.get(topics.CONTACT_WRENCH, [])]
     out["contact_wrench"] = {
         "t": _stamps(wrenches),

@@ -59,7 +59,9 @@ class RppParameters:
 
     Inertias follow from the solids (robot.md): link 1 a cylinder of radius r1,
     links 2 and 3 square prisms of side b2, b3; ``fv``/``fs`` are the viscous and
-    Coulomb friction of section 4.3, per joint.
+    Coulomb friction of section 4.3, per joint. ``effort_max`` is each actuator's
+    peak effort (theta1 N m, d2 N, d3 N), the URDF's ``<limit effort>``: the simulator
+    saturates to it unless told otherwise (rpp_sim ``torque_limit``).
     """
 
     l0: float = 0.40
@@ -77,11 +79,12 @@ class RppParameters:
     q_max: tuple[float, float, float] = (3.14, 0.00, 0.15)
     fv: tuple[float, float, float] = (0.0, 0.0, 0.0)
     fs: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    effort_max: tuple[float, float, float] = (20.0, 20.0, 10.0)
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
-            if isinstance(value, tuple) or field.name in ("q_min", "q_max", "fv", "fs"):
+            if isinstance(value, tuple) or field.name in ("q_min", "q_max", "fv", "fs", "effort_max"):
                 object.__setattr__(self, field.name, _vec3(value, field.name))
             else:
                 value = float(value)
@@ -92,6 +95,8 @@ class RppParameters:
             raise ValueError(f"joint limits need q_min < q_max, got q_min={self.q_min} q_max={self.q_max}")
         if min(self.fv) < 0 or min(self.fs) < 0:
             raise ValueError("friction coefficients fv, fs must be >= 0")
+        if min(self.effort_max) <= 0:
+            raise ValueError(f"effort_max must be > 0 per joint (N m, N, N), got {self.effort_max}")
         if self.l1 + self.l3 + self.q_min[2] <= 0:
             raise ValueError("l1 + l3 + d3_min must be > 0: the arm would pass through joint 1's axis")
 
@@ -139,13 +144,15 @@ class RppParameters:
 
 @dataclass(frozen=True)
 class Link1DofParameters:
-    """The 1-DoF link of the adaptive experiment (section 5.10): I qdd + F qd + m g d sin q = tau."""
+    """The 1-DoF link of the adaptive experiment (section 5.10): I qdd + F qd + m g d sin q = tau.
+    ``effort_max`` (N m) is its actuator's peak torque, the URDF's ``<limit effort>``."""
 
     inertia: float = 0.1
     viscous: float = 0.2
     mass: float = 1.0
     com_distance: float = 0.2
     g: float = 9.81
+    effort_max: float = 10.0
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -210,14 +217,15 @@ def _fixed(name: str, parent: str, child: str, xyz: tuple[float, ...], rpy: tupl
 
 
 def _moving(name: str, kind: str, parent: str, child: str, xyz: tuple[float, ...], rpy: tuple[float, ...],
-            lower: float, upper: float, damping: float, friction: float) -> str:
+            lower: float, upper: float, effort: float, damping: float, friction: float) -> str:
     return (
         f'  <joint name="{name}" type="{kind}">\n'
         f'    <parent link="{parent}"/>\n    <child link="{child}"/>\n'
         f'    <origin xyz="{_xyz(xyz)}" rpy="{_xyz(rpy)}"/>\n'
         '    <axis xyz="0 0 1"/>\n'
-        # No effort limits were given for the arm: effort/velocity are nominal, not enforced.
-        f'    <limit lower="{_f(lower)}" upper="{_f(upper)}" effort="1000.0" velocity="10.0"/>\n'
+        # effort: the actuator's peak (robot.yaml effort_max), saturated to by rpp_sim by default;
+        # velocity: nominal (none was given for the arm), the scale of rpp_sim's divergence bound.
+        f'    <limit lower="{_f(lower)}" upper="{_f(upper)}" effort="{_f(effort)}" velocity="10.0"/>\n'
         f'    <dynamics damping="{_f(damping)}" friction="{_f(friction)}"/>\n'
         "  </joint>\n"
     )
@@ -247,17 +255,17 @@ def rpp_urdf(p: RppParameters | None = None) -> str:
         _fixed("base_to_frame0", "base_link", "frame0", (0.0, 0.0, p.l0), (HALF_PI, 0.0, 0.0)),
         '  <link name="link1">\n', _inertial(m1, c1, i1), "  </link>\n",
         _moving("theta1", "revolute", "frame0", "link1", (0, 0, 0), (0, 0, 0),
-                p.q_min[0], p.q_max[0], p.fv[0], p.fs[0]),
+                p.q_min[0], p.q_max[0], p.effort_max[0], p.fv[0], p.fs[0]),
         '  <link name="frame1"/>\n',
         _fixed("link1_to_frame1", "link1", "frame1", (p.l1, 0.0, 0.0), (0, 0, 0)),
         '  <link name="link2">\n', _inertial(m2, c2, i2), "  </link>\n",
         _moving("d2", "prismatic", "link1", "link2", (p.l1, 0.0, 0.0), (0, 0, 0),
-                p.q_min[1], p.q_max[1], p.fv[1], p.fs[1]),
+                p.q_min[1], p.q_max[1], p.effort_max[1], p.fv[1], p.fs[1]),
         '  <link name="frame2"/>\n',
         _fixed("link2_to_frame2", "link2", "frame2", (0.0, 0.0, p.l2), rz_m90_rx_m90),
         '  <link name="link3">\n', _inertial(m3, c3, i3), "  </link>\n",
         _moving("d3", "prismatic", "link2", "link3", (0.0, 0.0, p.l2), rz_m90_rx_m90,
-                p.q_min[2], p.q_max[2], p.fv[2], p.fs[2]),
+                p.q_min[2], p.q_max[2], p.effort_max[2], p.fv[2], p.fs[2]),
         '  <link name="frame3"/>\n',
         _fixed("link3_to_frame3", "link3", "frame3", (0.0, 0.0, p.l3), (0.0, 0.0, HALF_PI)),
         '  <link name="ee"/>\n',
@@ -283,7 +291,7 @@ def link1dof_urdf(p: Link1DofParameters | None = None) -> str:
         '  <joint name="q" type="revolute">\n',
         '    <parent link="base_link"/>\n    <child link="link"/>\n',
         '    <origin xyz="0 0 0" rpy="0 0 0"/>\n    <axis xyz="0 1 0"/>\n',
-        '    <limit lower="-100.0" upper="100.0" effort="1000.0" velocity="100.0"/>\n',
+        f'    <limit lower="-100.0" upper="100.0" effort="{_f(p.effort_max)}" velocity="100.0"/>\n',
         f'    <dynamics damping="{_f(p.viscous)}" friction="0.0"/>\n',
         "  </joint>\n",
         "</robot>\n",

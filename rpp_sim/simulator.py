@@ -1,8 +1,14 @@
 """The simulated arm: fixed-step integration of the full model of section 4.3,
 B qdd + C qd + F_v qd + F_s sign(qd) + g = tau - J^T h_e, with joint limits as
-stops, optional torque saturation, a seeded input disturbance and the contact
+stops, torque saturation (counted), a seeded input disturbance and the contact
 environment of the interaction experiments (a spring-damper wall: a plane normal to
 one frame-0 axis, :class:`Wall`).
+
+Divergence detection (as mujoco_ros2_control checks its state): a step whose
+acceleration, velocity or position is not finite, or whose |qdot| exceeds
+:data:`DIVERGENCE_VELOCITY_FACTOR` times the URDF velocity limit of that joint (rad/s
+for a revolute joint, m/s for a prismatic one), raises :class:`DivergenceError` and
+leaves the state as it was: a diverged state is never committed, so never published.
 
 Plain numpy + Pinocchio (through :class:`~rpp_sim.model.ArmModel`): the ROS node
 in :mod:`rpp_sim.sim_node` only converts messages and calls :meth:`Simulation.step`.
@@ -20,6 +26,38 @@ import numpy as np
 from .model import ArmModel, RppModel
 
 Array = np.ndarray
+
+#: The runaway bound on |qdot|, per joint: this many times the joint's URDF velocity limit
+#: (the arm's nominal 10 rad/s, 10 m/s give 100 rad/s on theta1 and 100 m/s on d2, d3; the
+#: 1-DoF link's 100 rad/s gives 1000 rad/s). The report's experiments stay below 3.5 rad/s
+#: and 1.6 m/s on the arm and 17 rad/s on the link: only a diverging integration gets there.
+DIVERGENCE_VELOCITY_FACTOR = 10.0
+
+
+class DivergenceError(RuntimeError):
+    """A step would have produced a non-finite or runaway state; the state was left as
+    it was. ``joint``, ``quantity`` (``qddot``, ``qdot``, ``q``, ``tau``), ``value`` and
+    ``t`` (s, the sim time of the state the step started from) say where."""
+
+    def __init__(self, message: str, *, joint: str, quantity: str, value: float, t: float) -> None:
+        super().__init__(message)
+        self.joint, self.quantity, self.value, self.t = joint, quantity, value, t
+
+
+def effort_limits(model: ArmModel) -> Array:
+    """The URDF's ``<limit effort>`` per joint (N m for a revolute joint, N for a prismatic one)."""
+    return np.array(model.model.effortLimit, dtype=float)
+
+
+def velocity_limits(model: ArmModel) -> Array:
+    """The URDF's ``<limit velocity>`` per joint (rad/s for a revolute joint, m/s for a prismatic one)."""
+    return np.array(model.model.velocityLimit, dtype=float)
+
+
+def _joint_unit(model: ArmModel, i: int, derivative: str = "") -> str:
+    """The unit of joint i's coordinate (rad or m), with ``derivative`` appended ("/s")."""
+    kind = model.model.joints[i + 1].shortname()
+    return ("m" if "JointModelP" in kind else "rad") + derivative
 
 
 @dataclass(frozen=True)
@@ -130,7 +168,9 @@ class SimConfig:
     dt: float = 1e-3
     q0: tuple[float, ...] = (0.0, 0.0, 0.0)
     qdot0: tuple[float, ...] = (0.0, 0.0, 0.0)
-    torque_limit: tuple[float, ...] = (0.0, 0.0, 0.0)   # per joint; 0 = no saturation
+    #: per joint, |tau| <= limit; 0 = no saturation. (Explicit here; the node's empty
+    #: default stands for the URDF's effort limits, :func:`effort_limits`.)
+    torque_limit: tuple[float, ...] = (0.0, 0.0, 0.0)
     wall: Wall = field(default_factory=Wall)
     disturbance: Disturbance = field(default_factory=Disturbance)
 
@@ -197,18 +237,24 @@ class Simulation:
     first, then position with the new velocity - stable for the stiff PD gains of the
     report at 1 ms; a stiff wall's spring and damper are treated linearly implicitly
     along its normal, see :class:`Wall`). The state (``q``, ``qdot``, ``t``) changes only
-    through :meth:`step` and :meth:`reset`."""
+    through :meth:`step` and :meth:`reset`. ``saturated_steps`` counts the steps in which
+    the saturation clipped the torque of at least one joint (since the last reset)."""
 
     def __init__(self, model: ArmModel, config: SimConfig | None = None) -> None:
         self.model = model
+        limit = velocity_limits(model)
+        #: |qdot| beyond this (per joint) is a runaway: DIVERGENCE_VELOCITY_FACTOR x the URDF's velocity limit.
+        self.velocity_bound: Array = np.where(limit > 0, DIVERGENCE_VELOCITY_FACTOR * limit, np.inf)
         self.configure(config or SimConfig.at_rest(model.nq))
         self.reset()
 
     def reset(self) -> None:
-        """Back to q0, qdot0, t = 0, and the disturbance's seed."""
+        """Back to q0, qdot0, t = 0, and the disturbance's seed; the saturation count to 0."""
         self.q = np.array(self.config.q0, dtype=float)
         self.qdot = np.array(self.config.qdot0, dtype=float)
         self.step_count = 0
+        self.saturated_steps = 0
+        self.saturated = np.zeros(self.model.nq, dtype=bool)   # joints clipped over the last step
         self._rng = np.random.default_rng(self.config.disturbance.seed)
         self._h_e: Array | None = None     # h_e of the current state, computed once
         self._ee: tuple[Array, Array] | None = None     # (x, J_A) of the current state, computed once
@@ -275,32 +321,69 @@ class Simulation:
 
     def actuator_torque(self, tau_command: Array) -> Array:
         """The torque the actuators apply: command + disturbance, saturated per joint."""
+        return np.clip(self._input_torque(tau_command), -self._tau_max, self._tau_max)
+
+    def _input_torque(self, tau_command: Array) -> Array:
+        """command + disturbance, before saturation (draws the noise of this step)."""
         tau = np.asarray(tau_command, dtype=float)
         d = self.config.disturbance
         if d.kind == "sinusoid":
             tau = tau + np.asarray(d.amplitude) * np.sin(d.omega * self.t)
         elif d.kind == "noise":
             tau = tau + np.asarray(d.amplitude) * self._rng.standard_normal(self.model.nq)
-        return np.clip(tau, -self._tau_max, self._tau_max)
+        return tau
+
+    def _diverged(self, quantity: str, values: Array, unit: str = "") -> None:
+        """Raise DivergenceError for the first joint whose ``values`` entry is not finite
+        or (qdot) beyond the bound; nothing if all are fine."""
+        bad = ~np.isfinite(values)
+        if quantity == "qdot":
+            bad |= np.abs(values) > self.velocity_bound
+        if not bad.any():
+            return
+        i = int(np.flatnonzero(bad)[0])
+        name, value, t = self.model.joint_names[i], float(values[i]), self.t
+        unit = unit or _joint_unit(self.model, i, {"qddot": "/s^2", "qdot": "/s"}.get(quantity, ""))
+        if np.isfinite(value):
+            what = (f"|{quantity}| of {name} = {abs(value):.4g} {unit} is beyond the divergence bound "
+                    f"{self.velocity_bound[i]:g} {unit} ({DIVERGENCE_VELOCITY_FACTOR:g} x its URDF velocity limit)")
+        else:
+            what = f"{quantity} of {name} is not finite ({value})"
+        raise DivergenceError(f"the simulation diverged in the step from t = {t:.6g} s: {what}; the state "
+                              f"was not advanced", joint=name, quantity=quantity, value=value, t=t)
 
     def step(self, tau_command: Array) -> Array:
         """Advance one dt under ``tau_command`` (held constant over the step); return the
-        torque actually applied. The command must be finite and of size nq."""
+        torque actually applied. The command must be finite and of size nq. A step that
+        would diverge (:class:`DivergenceError`) leaves the state, time and counts as they were."""
         tau_command = np.asarray(tau_command, dtype=float)
         if tau_command.shape != (self.model.nq,) or not np.isfinite(tau_command).all():
             raise ValueError(f"torque command must be {self.model.nq} finite numbers, got {tau_command!r}")
-        tau = self.actuator_torque(tau_command)
-        dt = self.config.dt
-        h_e = self._step_contact_force(tau)
-        tau_ext = -self._end_effector()[1].T @ h_e if h_e.any() else None
-        qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
-        self.qdot = self.qdot + dt * qddot
-        self.q = self.q + dt * self.qdot
+        rng_state = self._rng.bit_generator.state
+        tau_in = self._input_torque(tau_command)
+        tau = np.clip(tau_in, -self._tau_max, self._tau_max)
+        try:
+            self._diverged("tau", tau, "N m or N")
+            dt = self.config.dt
+            h_e = self._step_contact_force(tau)
+            tau_ext = -self._end_effector()[1].T @ h_e if h_e.any() else None
+            qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
+            self._diverged("qddot", qddot)
+            qdot = self.qdot + dt * qddot
+            self._diverged("qdot", qdot)
+            q = self.q + dt * qdot
+            self._diverged("q", q)
+        except DivergenceError:
+            self._rng.bit_generator.state = rng_state     # as if the step had not been tried
+            raise
         # Joint limits as inelastic stops: clamp and cancel the velocity into the stop.
-        low, high = self.q < self.model.q_min, self.q > self.model.q_max
+        low, high = q < self.model.q_min, q > self.model.q_max
         if low.any() or high.any():
-            self.q = np.clip(self.q, self.model.q_min, self.model.q_max)
-            self.qdot = np.where((low & (self.qdot < 0)) | (high & (self.qdot > 0)), 0.0, self.qdot)
+            q = np.clip(q, self.model.q_min, self.model.q_max)
+            qdot = np.where((low & (qdot < 0)) | (high & (qdot > 0)), 0.0, qdot)
+        self.q, self.qdot = q, qdot
+        self.saturated = tau != tau_in
+        self.saturated_steps += int(self.saturated.any())
         self.step_count += 1
         self._h_e = self._ee = None
         return tau

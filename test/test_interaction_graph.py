@@ -6,6 +6,8 @@ interaction and motion laws against the wall."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -163,3 +165,30 @@ def test_live_switching_between_interaction_and_motion_laws_against_the_wall_is_
         old, new = law_at[k - 1][0], law_at[k][0]
         assert np.all(step <= np.abs(torque(new, k) - torque(old, k)) + np.abs(torque(old, k) - cmd["effort"][k - 1])
                       + 1e-9)
+
+
+def test_in_real_time_a_quiet_reference_topic_is_held_with_a_warning(rpp_harness):
+    """Real time, free-running reference topic (reference.topic_rate 0): the inner loop
+    follows the frames as they come, holds the last one when they stop, and says so."""
+    from rcl_interfaces.msg import Log
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    from rpp_msgs_py import convert
+
+    target = MODEL.ee_position(np.array([0.1, -0.1, 0.0]))
+    scenario = Scenario.load("exp9_operational_pd_gravity").with_overrides([
+        "rpp_sim.mode=realtime", "rpp_controller.reference.type=topic", "rpp_controller.reference.topic_timeout=0.3",
+        "rpp_controller.controller=compliance"])     # gains that tolerate a real-time loop's latency
+    with rpp_harness.start(scenario, duration=4.0, processes=True) as live:    # real time: a process each
+        pub = live.probe.create_publisher(MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND,
+                                          topics.STREAM_QOS)
+        live.spin_until_sim_time(0.2)
+        for _ in range(5):                                   # 20 ms apart, then quiet
+            pub.publish(convert.cartesian_reference(0.0, target))
+            deadline = time.monotonic() + 0.02
+            live.spin_until(lambda: time.monotonic() > deadline)
+        result = live.finish()
+    assert np.abs(MODEL.ee_position(result.q[-1]) - target).max() < 1e-3        # held the last reference
+    logs = [m for _, m in read_bag(result.bag, [topics.ROSOUT])[topics.ROSOUT]]
+    held = [m for m in logs if m.name == "rpp_controller" and "holding the last one" in m.msg]
+    assert len(held) == 1 and held[0].level == Log.WARN

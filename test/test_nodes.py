@@ -186,7 +186,8 @@ def test_every_shipped_scenario_loads_and_runs(rpp_harness, name):
     scenario = Scenario.load(name)
     assert scenario.duration > 0 and scenario.description
     result = rpp_harness.run(scenario, duration=0.2)
-    assert result.status["status"] == "done" and result.steps == 200 and len(result.q) == 200
+    steps = round(0.2 / scenario.node_parameters("rpp_sim").get("dt", 1e-3))
+    assert result.status["status"] == "done" and result.steps == steps and len(result.q) == steps
     assert np.all(np.isfinite(result.command))
 
 

@@ -7,7 +7,7 @@
 # x = (K_eff x_d + K x_w) / (K_eff + K) (x = 0.608326, f = 0.04163 N).
 name: exp16a_admittance_soft_wall
 description: Admittance outer loop over an impedance inner loop, wall of K = 5 N/m
-duration: 8.0
+duration: 12.0
 rpp_sim:
   ros__parameters:
     dt: 0.001

@@ -7,7 +7,7 @@
 # x = (K_eff x_d + K x_w) / (K_eff + K) (x = 0.600249, f = 0.04970 N).
 name: exp16b_admittance_stiff_wall
 description: Admittance outer loop over an impedance inner loop, wall of K = 200 N/m
-duration: 8.0
+duration: 11.0
 rpp_sim:
   ros__parameters:
     dt: 0.001
