@@ -31,6 +31,7 @@ setup(
             "rpp_controller = rpp_control.controller_node:main",
             "rpp_admittance = rpp_control.admittance_node:main",
             "rpp_recorder = rpp_msgs_py.recorder_node:main",
+            "rpp_replay = rpp_msgs_py.player_node:main",
         ],
     },
 )

@@ -11,8 +11,9 @@ One run on one machine prints:
     separate processes started by :class:`rpp_control.harness.Harness`
     (``processes=True``), the nodes with their default parameters (so rpp_sim and
     rpp_controller spin on a StreamExecutor polling 1 ms before sleeping,
-    ``busy_wait``). The reported rate is taken from the bag: (steps - 1) over
-    the span of the DDS source timestamps (``publish_time``) of /joint_states, i.e.
+    ``busy_wait``). The reported rate is taken from the bag: steps over the span
+    of the DDS source timestamps (``publish_time``) of the steps + 1 /joint_states
+    (t = 0 ... duration: the simulator publishes the state the run ends in too), i.e.
     measured on the simulator's side, whatever the harness counts in its ``wall_time``
     (start-up once included; now from the simulator's resume to its last status, as
     seen by the harness's probe). The span of the recorder's receive times
@@ -287,12 +288,12 @@ def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None
             for _, _, message in make_reader(stream).iter_messages(topics=["/joint_states"]):
                 publish_ns.append(message.publish_time)
                 log_ns.append(message.log_time)
-    if result.steps != steps or len(publish_ns) != steps:
-        raise RuntimeError(f"expected {steps} steps and /joint_states messages, got {result.steps} steps and "
-                           f"{len(publish_ns)} messages (status {result.status})")
+    if result.steps != steps or len(publish_ns) != steps + 1:
+        raise RuntimeError(f"expected {steps} steps and {steps + 1} /joint_states messages, got {result.steps} steps "
+                           f"and {len(publish_ns)} messages (status {result.status})")
     publish_span = (max(publish_ns) - min(publish_ns)) * 1e-9
     log_span = (max(log_ns) - min(log_ns)) * 1e-9
-    return {"steps": steps, "publish_rate": (steps - 1) / publish_span, "log_rate": (steps - 1) / log_span,
+    return {"steps": steps, "publish_rate": steps / publish_span, "log_rate": steps / log_span,
             "wall_time": result.wall_time, "wall_rate": steps / result.wall_time,
             "dropped_commands": float(result.status.get("dropped_commands", 0)), "q_last": result.q[-1]}
 
@@ -378,7 +379,7 @@ def _core(scenario_name: str = SCENARIO) -> dict[str, Any]:
     sim_values, ctrl_values = values(sim_specs(), "rpp_sim"), values(controller_specs(), "rpp_controller")
     sim_model = load_model(sim_values.get("robot", "rpp"), sim_values["robot_parameters_file"] or None)
     ctrl_model = controller_model(ctrl_values)
-    sim = Simulation(sim_model, sim_config(sim_values, sim_model.nq).validate(sim_model))
+    sim = Simulation(sim_model, sim_config(sim_values, sim_model).validate(sim_model))
     return {"scenario": scenario, "sim": sim, "sim_model": sim_model, "ctrl_model": ctrl_model,
             "config": controller_config(ctrl_values, ctrl_model), "sim_values": sim_values,
             "ctrl_values": ctrl_values}
@@ -387,7 +388,7 @@ def _core(scenario_name: str = SCENARIO) -> dict[str, Any]:
 def plain_loop_rate(steps: int, repeats: int = 3) -> tuple[float, np.ndarray]:
     """Steps per second of Simulation.step + reference.sample + law.compute in a plain
     loop (best of ``repeats``), with the state the controller would receive; and q after
-    steps - 1 steps (the last state the lockstep run publishes, for a cross-check)."""
+    ``steps`` steps (the last state the lockstep run publishes, for a cross-check)."""
     from rpp_control.laws import RobotState
 
     best, q_last = 0.0, np.full(3, np.nan)
@@ -398,13 +399,12 @@ def plain_loop_rate(steps: int, repeats: int = 3) -> tuple[float, np.ndarray]:
                                           cfg.gains, cfg.options)
         start = time.perf_counter()
         for k in range(steps):
-            if k == steps - 1:
-                q_last = sim.q.copy()
             state = RobotState(sim.t, sim.q, sim.qdot, sim.contact_wrench())
             out = cfg.law.compute(model, state, cfg.reference.sample(state.t), cfg.gains, cfg.options, law_state)
             law_state = out.internal
             sim.step(out.tau)
         best = max(best, steps / (time.perf_counter() - start))
+        q_last = sim.q.copy()
     return best, q_last
 
 
@@ -631,13 +631,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"(b) lockstep loop, rpp_sim + rpp_controller + rpp_recorder processes:       "
           f"{b['publish_rate']:9.0f} steps/s        ({1e6 / b['publish_rate']:7.1f} us each; best of "
           f"{REPEATS}, alternating with (a): {b_runs})")
-    print(f"    reported: (steps - 1) / span of /joint_states publish_time (sim side) in the bag; for that run "
+    print(f"    reported: steps / span of the steps + 1 /joint_states publish_time (sim side) in the bag; for that run "
           f"the log_time span gives {b['log_rate']:.0f} steps/s, steps / harness wall_time ({b['wall_time']:.2f} s) "
           f"{b['wall_rate']:.0f} steps/s; dropped commands {b['dropped_commands']:.0f}")
     c, q_plain = plain_loop_rate(args.steps)
     print(f"(c) plain Python loop, Simulation.step + reference.sample + law.compute:    "
           f"{c:9.0f} steps/s        ({1e6 / c:7.1f} us each)")
-    print(f"    same computation as (b): max |q_c - q_b| after {args.steps - 1} steps is "
+    print(f"    same computation as (b): max |q_c - q_b| after {args.steps} steps is "
           f"{float(np.max(np.abs(q_plain - b['q_last']))):.1e}")
     ratio = b["publish_rate"] / a
     verdict = "meets" if ratio >= GOAL_RATIO else "BELOW"

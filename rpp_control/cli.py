@@ -1,8 +1,12 @@
 """``rpp``: the command line of the stack.
 
-- ``rpp run [SCENARIO] [--duration S] [--bag PATH] [--set node.param=value ...]``: run a
-  scenario with the nodes over DDS (each its own process unless ``--in-process``),
-  write the bag, print a summary.
+- ``rpp run [SCENARIO] [--duration S] [--bag PATH] [--set node.param=value ...] [--domain-id N]``:
+  run a scenario with the nodes over DDS (each its own process unless ``--in-process``),
+  write the bag, print a summary. The scenario, the overrides, the duration and the bag
+  path are checked against the nodes' parameter specs before anything starts (one
+  ``rpp: error:`` line, exit code 2). The run uses ROS domain ``--domain-id``, else
+  ``ROS_DOMAIN_ID`` when set (so that ``ros2 topic echo`` in another terminal with the same
+  domain and ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` sees it), else one leased for it.
 - ``rpp model --q Q1 Q2 Q3 [--qdot ...]``: the report's HW1-HW5 at a state: H_e^b, H_e^0,
   Jacobians, B, C, g, energies, the operational-space model; ``--base-parameters`` adds the
   identifiable parameter combinations of the Slotine-Li regressor (report 5.10).
@@ -13,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import textwrap
 from pathlib import Path
@@ -49,6 +54,11 @@ def cmd_model(args: argparse.Namespace) -> int:
     model = RppModel(params)
     q, qdot = np.array(args.q, dtype=float), np.array(args.qdot, dtype=float)
     model.check_state(q, qdot)
+    outside = [f"{name} = {v:g} not in [{lo:g}, {hi:g}]" for name, v, lo, hi
+               in zip(JOINT_NAMES, q, model.q_min, model.q_max) if not lo - 1e-12 <= v <= hi + 1e-12]
+    if outside:
+        print(f"rpp: warning: q is outside the joint limits ({'; '.join(outside)}): the model is evaluated "
+              "there anyway, but the arm cannot reach it", file=sys.stderr)
     j, xyz = list(JOINT_NAMES), ["x", "y", "z"]
     hom = ["x", "y", "z", "1"]
     b_a, c_a_xdot, g_a = model.operational_space(q, qdot)
@@ -106,17 +116,62 @@ def _base_parameters_text(model: "ArmModel") -> str:
     return "\n".join(lines)
 
 
+def _domain_id(args: argparse.Namespace) -> int | None:
+    """The ROS domain the user asked for: --domain-id, else ROS_DOMAIN_ID; None: lease one."""
+    from rpp_msgs_py.dds import domain_id_from
+
+    if args.domain_id is not None:
+        return domain_id_from(args.domain_id, "--domain-id")
+    env = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    return domain_id_from(env, "ROS_DOMAIN_ID") if env else None
+
+
+#: Runs longer than this (s of sim time) show their progress on a terminal.
+PROGRESS_MIN_S = 3.0
+
+
+class _Progress:
+    """One line on a terminal, rewritten as the simulator reports: sim time and real-time factor."""
+
+    def __init__(self, duration: float) -> None:
+        self.duration, self.shown = duration, False
+
+    def __call__(self, status: dict) -> None:
+        if status.get("status") not in ("running", "paused"):
+            return
+        t, rtf = float(status.get("t", 0.0)), status.get("real_time_factor")
+        rate = f", real-time factor {float(rtf):.2f}" if rtf is not None else ""
+        print(f"\r  t = {t:7.3f} s of {self.duration:g} s ({100 * t / self.duration:3.0f} %){rate}   ",
+              end="", flush=True)
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            print("\r" + " " * 72 + "\r", end="", flush=True)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
-    from .harness import Harness, RunError
+    from .harness import Harness, RunError, check_run
     from .scenario import Scenario
 
     scenario = Scenario.load(args.scenario).with_overrides(args.set or [])
     bag = Path(args.bag) if args.bag else Path("runs") / f"{scenario.name}.mcap"
-    print(f"running '{scenario.name}': {scenario.description} ({args.duration or scenario.duration} s sim time)",
-          flush=True)
+    # Everything is checked before anything is written or started.
+    scenario, duration = check_run(scenario, args.duration, bag)
+    domain_id = _domain_id(args)
     try:
-        with Harness() as harness:
-            result = harness.run(scenario, duration=args.duration, bag=bag, processes=not args.in_process)
+        with Harness(domain_id=domain_id) as harness:
+            how = ("leased for this run; set ROS_DOMAIN_ID or --domain-id to choose" if harness.domain_leased else
+                   "yours" if harness.domain_exclusive else "yours, held by another rpp process too")
+            print(f"running '{scenario.name}': {scenario.description} ({duration:g} s sim time) on ROS domain "
+                  f"{harness.domain_id} ({how})", flush=True)
+            progress = _Progress(duration) if sys.stdout.isatty() and duration > PROGRESS_MIN_S else None
+            try:
+                result = harness.run(scenario, duration=duration, bag=bag, processes=not args.in_process,
+                                     on_status=progress)
+            finally:
+                if progress is not None:
+                    progress.close()
     except RunError as exc:
         print(f"run failed: {exc}", file=sys.stderr)
         return 1
@@ -177,6 +232,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--bag", default=None, help="MCAP file to write (default: runs/<scenario>.mcap)")
     run.add_argument("--set", action="append", metavar="NODE.PARAM=VALUE", help="override a parameter (repeatable)")
     run.add_argument("--in-process", action="store_true", help="run the nodes in this process on one executor")
+    run.add_argument("--domain-id", default=None, metavar="N",
+                     help="ROS domain of the run (default: ROS_DOMAIN_ID if set, else a free one, leased)")
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.set_defaults(func=cmd_run)
     model = sub.add_parser("model", help="print the kinematic and dynamic model at a state (HW1-HW5)")
@@ -188,15 +245,40 @@ def build_parser() -> argparse.ArgumentParser:
     model.set_defaults(func=cmd_model)
     scen = sub.add_parser("scenarios", help="list the built-in scenarios")
     scen.set_defaults(func=cmd_scenarios)
+    from .figures import add_figures_arguments, figures_command
+    from .plots import add_plot_arguments, plot_command
+
+    from rpp_msgs_py import bag_info, player_node
+
+    bag = sub.add_parser("bag", help="look into a bag: info, recover")
+    bag_sub = bag.add_subparsers(dest="bag_command", required=True)
+    info = bag_sub.add_parser("info", help="what ros2 bag info prints, plus the scenario and controllers that ran")
+    bag_info.add_arguments(info)
+    info.set_defaults(func=bag_info.run)
+    recover = bag_sub.add_parser("recover", help="rewrite the complete chunks of a cut-short bag into a valid one")
+    bag_info.add_recover_arguments(recover)
+    recover.set_defaults(func=bag_info.run_recover)
+    replay = sub.add_parser("replay", help="play a bag back on the graph (ros2 bag play), or --check a controller "
+                            "against it")
+    player_node.add_arguments(replay)
+    replay.set_defaults(func=player_node.run)
+    plot = sub.add_parser("plot", help="the report's figure grid for a run's bag (PNG, SVG or PDF)")
+    add_plot_arguments(plot)
+    plot.set_defaults(func=plot_command)
+    figures = sub.add_parser("figures", help="run every built-in scenario of the report and plot each, with an index")
+    add_figures_arguments(figures)
+    figures.set_defaults(func=figures_command)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    from rpp_msgs_py.dds import DomainUnavailable
+
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"rpp: error: {exc}", file=sys.stderr)
+    except (ValueError, FileNotFoundError, DomainUnavailable) as exc:
+        print(f"rpp: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
 
 

@@ -357,9 +357,9 @@ class ControllerNode(Node):
         p, v, a = (ref.q, ref.qdot, ref.qddot) if isinstance(ref, JointReference) else (ref.x, ref.xdot, ref.xddot)
         self.reference_pub.publish(codec.encode(stamp, p, v, a))
         self.error_pub.publish(codec.encode(stamp, out.error, out.error_dot))
-        estimate = cfg.law.published_state(self.model, cfg.options, self.law_state)
-        if estimate is not None:
-            names, values = estimate
+        own_state = cfg.law.published_state(self.model, cfg.options, self.law_state)
+        if own_state is not None:
+            names, values = own_state
             if names not in self._state_codecs:
                 self._state_codecs[names] = cdr.JointStateCodec(names)
             self.state_pub.publish(self._state_codecs[names].encode(stamp, values))

@@ -21,6 +21,7 @@ the returned signals are read back from that bag. pytest fixtures are in
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import signal
@@ -46,15 +47,16 @@ from rpp_msgs_py import convert, topics
 from rpp_msgs_py.bag import read_bag
 from rpp_msgs_py.dds import DomainLease, configure_middleware, localhost_env
 from rpp_msgs_py.executor import StreamExecutor
+from rpp_msgs_py.params import ParameterError, ParamSpec, did_you_mean
 
-from .scenario import Scenario
+from .scenario import Scenario, check_duration
 
 #: Every topic of a run, recorded by default (parameter events show gain changes and switches).
 RUN_TOPICS = (topics.JOINT_STATES, topics.EFFORT_COMMAND, topics.CONTACT_WRENCH, topics.EE_POSE, topics.CLOCK,
               topics.ROBOT_DESCRIPTION, topics.CONTROLLER_REFERENCE, topics.CONTROLLER_ERROR,
               topics.CONTROLLER_STATE, topics.SIM_STATUS, topics.REFERENCE_COMMAND,
               topics.CARTESIAN_REFERENCE_COMMAND, topics.ADMITTANCE_STATE, topics.ADMITTANCE_REFERENCE_COMMAND,
-              topics.PARAMETER_EVENTS, topics.ROSOUT)
+              topics.DIAGNOSTICS, topics.PARAMETER_EVENTS, topics.ROSOUT)
 
 NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.controller_node",
                 "rpp_admittance": "rpp_control.admittance_node", "rpp_recorder": "rpp_msgs_py.recorder_node"}
@@ -167,19 +169,76 @@ def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
     return out
 
 
-def _params_file(scenario: Scenario, duration: float, path: Path, processes: bool, bag: Path) -> Path:
-    robots = {node: scenario.node_parameters(node).get("robot", "rpp") for node in ("rpp_sim", "rpp_controller")}
+def node_specs(node: str) -> dict[str, ParamSpec]:
+    """The parameter specs of a node a scenario configures (its module's ``parameter_specs()``)."""
+    return {spec.name: spec for spec in importlib.import_module(NODE_MODULES[node]).parameter_specs()}
+
+
+def check_run(scenario: Scenario, duration: float | None = None,
+              bag: str | Path | None = None) -> tuple[Scenario, float]:
+    """Check a run before anything is written or started: every parameter of the scenario
+    (file and overrides) against its node's specs, an unknown name with the closest
+    known one, every value through its spec (integers become floats where floats are
+    meant, so that lists like ``[0, 0.5, 1]`` reach rcl and rclpy as floats), the duration
+    (the scenario's, or ``duration``: > 0 s) and the bag path. Returns the scenario with
+    coerced values and the duration; raises ValueError, one line naming what is wrong."""
+    out = Scenario(scenario.name, scenario.duration, scenario.description, {}, scenario.source,
+                   dict(scenario.overridden))
+    for node in scenario.nodes:
+        specs = node_specs(node)
+        values = {}
+        for name, value in scenario.node_parameters(node).items():
+            spec = specs.get(name)
+            if spec is None:
+                raise ValueError(f"{scenario.origin(node, name)}: unknown parameter '{node}.{name}'"
+                                 + did_you_mean(name, specs, prefix=f"{node}."))
+            try:
+                values[name] = spec.coerce(value)
+            except ParameterError as exc:
+                why = str(exc).replace(f"parameter '{name}'", f"parameter '{node}.{name}'", 1)
+                raise ValueError(f"{scenario.origin(node, name)}: {why}") from None
+        out.parameters[node] = values
+    robots = {node: out.node_parameters(node).get("robot", "rpp") for node in ("rpp_sim", "rpp_controller")}
     if robots["rpp_sim"] != robots["rpp_controller"]:
         raise ValueError(f"scenario '{scenario.name}': rpp_sim.robot '{robots['rpp_sim']}' and rpp_controller.robot "
                          f"'{robots['rpp_controller']}' differ: the controller must model the robot simulated")
-    sim = {"duration": duration, "min_subscribers": 2, **scenario.node_parameters("rpp_sim"), "start_paused": True}
-    sim["exit_on_done"] = processes
-    if "rpp_admittance" in scenario.nodes:
-        _check_outer_loop(scenario)
+    if "rpp_admittance" in out.nodes:
+        _check_outer_loop(out)
+    run_duration = scenario.duration if duration is None else check_duration(duration, "the run")
+    sim_limit = node_specs("rpp_sim")["duration"].maximum
+    if sim_limit is not None and run_duration > sim_limit:
+        raise ValueError(f"the run: duration must be <= {sim_limit:g} s (rpp_sim's limit), got {run_duration:g}")
+    if bag is not None:
+        check_bag_path(Path(bag))
+    return out, run_duration
+
+
+def check_bag_path(bag: Path) -> None:
+    """ValueError unless a bag can be written at ``bag`` (a file, in a directory that
+    exists or can be created, writable)."""
+    if bag.is_dir():
+        raise ValueError(f"bag {bag} is a directory: give a file name, e.g. {bag / 'run.mcap'}")
+    ancestor = bag.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"cannot write the bag {bag}: {ancestor} is not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write the bag {bag}: {ancestor} is not writable")
+
+
+def _params_file(scenario: Scenario, duration: float, path: Path, processes: bool, bag: Path) -> Path:
+    """The run's params file, for a scenario checked by :func:`check_run` (values coerced:
+    floats are written as floats, so that rcl's parser takes every list)."""
+    # The run's length is ``duration`` alone (Scenario refuses rpp_sim.duration); the harness owns start and exit.
+    sim = {"min_subscribers": 2, **scenario.node_parameters("rpp_sim"), "duration": duration, "start_paused": True,
+           "exit_on_done": processes}
     doc = {
         "rpp_sim": {"ros__parameters": sim},
         **{node: {"ros__parameters": scenario.node_parameters(node)} for node in scenario.nodes if node != "rpp_sim"},
-        "rpp_recorder": {"ros__parameters": {"output": str(bag), "topics": list(RUN_TOPICS)}},
+        "rpp_recorder": {"ros__parameters": {"output": str(bag), "topics": list(RUN_TOPICS), "run_metadata": json.dumps(
+            {"name": scenario.name, "description": scenario.description, "duration": duration,
+             **{n: {"ros__parameters": p} for n, p in scenario.parameters.items()}})}},
     }
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -221,6 +280,7 @@ class LiveRun:
         self.probe = rclpy.create_node(f"rpp_harness_probe_{os.getpid()}", context=self.context)
         self.probe.create_subscription(String, topics.SIM_STATUS, self._on_status, topics.LATCHED_QOS)
         self.errors: list[str] = []      # what the nodes logged as errors: the why of a failed run
+        self.on_status: Callable[[dict[str, Any]], None] | None = None   # called with every status
         self.probe.create_subscription(Log, topics.ROSOUT, self._on_log, 100)
         self.executor.add_node(self.probe)
         self.params_file = _params_file(scenario, duration, bag.with_suffix(".params.yaml"), processes, bag)
@@ -287,6 +347,8 @@ class LiveRun:
 
     def _on_status(self, msg: String) -> None:
         self.status = json.loads(msg.data)
+        if self.on_status is not None:
+            self.on_status(self.status)
 
     def _on_log(self, msg: Log) -> None:
         if msg.level >= Log.ERROR and msg.name in self.scenario.nodes:
@@ -414,12 +476,15 @@ class LiveRun:
 
 
 class Harness:
-    """Owns a leased ROS domain (localhost-only discovery) and an rclpy context for runs."""
+    """Owns a ROS domain (localhost-only discovery) and an rclpy context for runs: the
+    ``domain_id`` given (e.g. the user's ``ROS_DOMAIN_ID``, so that a run can be watched
+    from another terminal), else one leased for this harness alone (tests)."""
 
-    def __init__(self, workdir: str | Path | None = None) -> None:
+    def __init__(self, workdir: str | Path | None = None, domain_id: int | None = None) -> None:
         configure_middleware()
         self._lease = DomainLease()
-        self.domain_id = self._lease.acquire()
+        self.domain_id = self._lease.acquire(domain_id)
+        self.domain_leased, self.domain_exclusive = domain_id is None, self._lease.exclusive
         self._tmp = tempfile.TemporaryDirectory(prefix="rpp_run_") if workdir is None else None
         self.workdir = Path(workdir) if workdir is not None else Path(self._tmp.name)
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -429,15 +494,22 @@ class Harness:
 
     def start(self, scenario: Scenario, *, duration: float | None = None, bag: str | Path | None = None,
               processes: bool = False, timeout: float = 300.0) -> LiveRun:
-        """Start the graph for ``scenario``; the returned LiveRun ends with :meth:`LiveRun.finish`."""
+        """Start the graph for ``scenario`` for ``duration`` s of sim time (default: the
+        scenario's); the returned LiveRun ends with :meth:`LiveRun.finish`. The scenario,
+        duration and bag path are checked first (:func:`check_run`): a ValueError then, and
+        nothing written or started."""
+        bag = Path(bag) if bag is not None else self.workdir / f"{scenario.name}_{self._runs + 1}.mcap"
+        scenario, run_duration = check_run(scenario, duration, bag)
         self._runs += 1
-        bag = Path(bag) if bag is not None else self.workdir / f"{scenario.name}_{self._runs}.mcap"
         bag.parent.mkdir(parents=True, exist_ok=True)
-        return LiveRun(self, scenario, duration or scenario.duration, bag, processes, timeout)
+        return LiveRun(self, scenario, run_duration, bag, processes, timeout)
 
-    def run(self, scenario: Scenario, **kwargs: Any) -> RunResult:
-        """Run ``scenario`` to its end (see :meth:`start` for the options)."""
+    def run(self, scenario: Scenario, *, on_status: Callable[[dict[str, Any]], None] | None = None,
+            **kwargs: Any) -> RunResult:
+        """Run ``scenario`` to its end (see :meth:`start` for the options); ``on_status`` is
+        called with each status the simulator publishes (progress, periodically)."""
         with self.start(scenario, **kwargs) as live:
+            live.on_status = on_status
             return live.finish()
 
     def close(self) -> None:

@@ -162,6 +162,17 @@ class PolynomialThroughWaypoints:
         return _point(self.space, pts[k] + delta * shape, delta * dshape / duration, delta * ddshape / duration**2)
 
 
+class ValuesOutOfStep(ValueError):
+    """Values that are wrong only together, e.g. ``reference.times`` and ``reference.waypoints``
+    of different lengths: ``names`` are the parameters that must change together. Changed one
+    at a time (``ros2 param set``, ``ros2 param load``), a node keeps the previous values in
+    force and waits for the matching one (see ``rpp_msgs_py.params.PendingChange``)."""
+
+    def __init__(self, message: str, names: tuple[str, ...]) -> None:
+        super().__init__(message)
+        self.names = names
+
+
 REFERENCE_TYPES = ("step", "sinusoid", "square", "square_acceleration", "cubic", "quintic", "topic")
 #: How the position values of a reference (q_initial, q_final, waypoints) are given: in the
 #: reference's own space, as joint values (mapped by FK: the report's experiment 11), or as
@@ -306,9 +317,12 @@ def make_reference(cfg: Mapping[str, Any], n: int, q_min: Array | None = None, q
             raise ValueError("reference.times needs at least two waypoint times")
         if not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
             raise ValueError(f"reference.times must be finite and strictly increasing, got {times.tolist()}")
-        if flat.size != times.size * dim or not np.all(np.isfinite(flat)):
-            raise ValueError(f"reference.waypoints must be {times.size} x {dim} finite values "
-                             f"(one row of {dim} values per time, flattened), got {flat.size}")
+        shape = (f"reference.waypoints must be {times.size} x {dim} finite values "
+                 f"(one row of {dim} values per time, flattened), got {flat.size}")
+        if not np.all(np.isfinite(flat)) or flat.size % dim or flat.size < 2 * dim:
+            raise ValueError(shape)
+        if flat.size != times.size * dim:    # rows for other times: changed live, the node waits for the match
+            raise ValuesOutOfStep(shape, ("reference.times", "reference.waypoints"))
         rows = [position(p, f"waypoints[{i}]") for i, p in enumerate(flat.reshape(times.size, dim))]
         gen = PolynomialThroughWaypoints(times, np.array(rows), 3 if kind == "cubic" else 5, space)
     if space == "operational":

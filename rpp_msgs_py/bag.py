@@ -11,6 +11,20 @@ needs no rclpy; rclpy is imported lazily by :func:`read_bag` to deserialize.
   chunk (item 28).
 - :func:`recover` turns a file cut short by SIGKILL into a complete one.
 - :func:`read_bag` returns ``{topic: [(log_time_ns, message), ...]}``.
+- :func:`read_run_metadata` returns what ran: the scenario and every node's start-up
+  parameters, stored as MCAP Metadata records next to ``rosbag2`` (mcap.md item 6
+  allows them; each gets its MetadataIndex in the summary):
+
+  - ``rpp.scenario``: key ``scenario``, the scenario mapping after overrides as YAML
+    (or JSON) text, as the harness hands it to the recorder (its ``run_metadata``);
+  - ``rpp.parameters./<node>`` (e.g. ``rpp.parameters./rpp_controller``): one key per
+    parameter, its value as JSON text, as the node reported it through its
+    ``get_parameters`` service when the recorder discovered it. Keys starting with
+    ``~`` (not a valid parameter name) are the recorder's own: ``~requested_ns`` and
+    ``~received_ns``, the Unix-epoch wall times (the log-time base) of that request
+    and of its answer.
+
+  Live changes are in the bag's ``/parameter_events``.
 """
 
 from __future__ import annotations
@@ -28,7 +42,7 @@ from typing import IO, TYPE_CHECKING, Any, Iterator, Mapping, Sequence
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, DataEnd, Message, Schema
+from mcap.records import Channel, Chunk, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
@@ -55,6 +69,22 @@ _SECTION_RULE = "=" * 80
 _MESSAGE_RECORD_OVERHEAD = 31
 # Little-endian (we produce) and big-endian plain CDR encapsulation headers (item 19).
 _CDR_HEADERS = (b"\x00\x01\x00\x00", b"\x00\x00\x00\x00")
+#: Metadata record names (see the module docstring). ``rosbag2`` is the writer's own.
+ROSBAG2_METADATA = "rosbag2"
+SCENARIO_METADATA = "rpp.scenario"
+PARAMETERS_METADATA_PREFIX = "rpp.parameters."
+#: Prefix of the recorder's own keys in a parameters record (no parameter name has it).
+RESERVED_KEY_PREFIX = "~"
+
+
+class BagError(ValueError):
+    """A file that is not a complete, readable MCAP bag; the message says what to do."""
+
+
+def recovery_hint(path: str | Path) -> str:
+    """The command that repairs a truncated bag (see :func:`recover`)."""
+    out = Path(path).with_name(Path(path).stem + "_recovered.mcap")
+    return f"rpp bag recover {path} {out}"
 
 
 def share_directory(package: str) -> Path:
@@ -230,6 +260,7 @@ class BagWriter:
         self._first_log_time_ns = 0
         self._last_log_time_ns = 0
         self._message_count = 0
+        self._metadata: list[tuple[str, dict[str, str]]] = []
         self._closed = False
 
     def message_counts(self) -> dict[str, int]:
@@ -303,6 +334,23 @@ class BagWriter:
         if self._chunk_bytes >= self._chunk_size or chunk_span_ns >= self._flush_period_ns:
             self.flush()
 
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write a Metadata record (string keys and values) at once, handed to the OS
+        so that it survives a SIGKILL; the summary gets its MetadataIndex (item 6).
+        ``rosbag2`` is reserved: the writer writes that one at close (items 24-25).
+        Raises ``ValueError`` for the reserved or an empty name, or a non-string."""
+        self._check_open()
+        if not name or name == ROSBAG2_METADATA:
+            raise ValueError(f"metadata name {name!r} is empty or reserved")
+        record = {}
+        for key, value in data.items():
+            if not isinstance(key, str) or not isinstance(value, str):
+                raise ValueError(f"metadata {name!r}: keys and values must be strings, got {key!r}: {value!r}")
+            record[key] = value
+        self._metadata.append((name, record))
+        self._mcap.add_metadata(name, record)
+        self._file.flush()
+
     def flush(self) -> None:
         """Close the open chunk, if it has messages, and hand everything to the OS."""
         self._check_open()
@@ -324,7 +372,9 @@ class BagWriter:
             self._schema_ids.clear()
             for topic in self._topics.values():
                 topic.channel_id = self._register(topic)
-        self._mcap.add_metadata("rosbag2", {"serialized_metadata": _dump_yaml(self._rosbag2_metadata())})
+            for name, record in self._metadata:
+                self._mcap.add_metadata(name, record)
+        self._mcap.add_metadata(ROSBAG2_METADATA, {"serialized_metadata": _dump_yaml(self._rosbag2_metadata())})
         self._mcap.finish()
         self._file.close()
         self._closed = True
@@ -408,9 +458,10 @@ class BagWriter:
         self.close()
 
 
-def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message]:
-    """Schema, Channel and Message records of an MCAP data section, in file order, up
-    to DataEnd or the first record cut short or failing its chunk CRC (a killed writer)."""
+def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message | Metadata]:
+    """Schema, Channel, Message and Metadata records of an MCAP data section, in file
+    order, up to DataEnd or the first record cut short or failing its chunk CRC (a
+    killed writer)."""
     records = StreamReader(source, emit_chunks=True).records
     while True:
         try:
@@ -427,7 +478,7 @@ def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message]
             except (McapError, ValueError, struct.error):  # partial chunk: CRC mismatch or short record
                 return
             yield from (r for r in inner if isinstance(r, (Schema, Channel, Message)))
-        elif isinstance(record, (Schema, Channel, Message)):
+        elif isinstance(record, (Schema, Channel, Message, Metadata)):
             yield record
 
 
@@ -437,8 +488,9 @@ def recover(
     """Rewrite a truncated MCAP bag (recorder killed: no summary or footer, maybe a
     partial chunk) as a complete file with every message of its complete chunks.
 
-    Schemas, channel metadata, timestamps and message bytes are copied as they are;
-    the summary and ``rosbag2`` metadata are rebuilt from what survived. Returns the
+    Schemas, channel metadata, timestamps, message bytes and the Metadata records
+    (the run's scenario and parameters) are copied as they are; the summary and the
+    ``rosbag2`` metadata are rebuilt from what survived. Returns the
     recovered message count per topic. Raises ``ValueError`` if ``path_in`` is not
     an MCAP file (a file shorter than the magic counts as an empty bag).
     """
@@ -453,6 +505,9 @@ def recover(
             for record in _complete_records(source):
                 if isinstance(record, Schema):
                     schemas[record.id] = record
+                elif isinstance(record, Metadata):
+                    if record.name != ROSBAG2_METADATA:  # rebuilt at close
+                        bag.add_metadata(record.name, record.metadata)
                 elif isinstance(record, Channel):
                     schema = schemas[record.schema_id]
                     bag.add_topic(
@@ -493,3 +548,125 @@ def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str,
             value = deserialize_message(message.data, classes[schema.id])
             result[channel.topic].append((message.log_time, value))
     return result
+
+
+def open_summary(stream: IO[bytes], path: str | Path) -> Any:
+    """The summary of a complete bag, or :class:`BagError` with a one-line reason: not
+    MCAP, or cut short / corrupt (then with the command that recovers it)."""
+    size = stream.seek(0, 2)
+    stream.seek(0)
+    head = stream.read(len(MCAP_MAGIC))
+    if not (head == MCAP_MAGIC or (len(head) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(head))):
+        raise BagError(f"{path} is not an MCAP file (it does not start with the MCAP magic)")
+    stream.seek(max(0, size - len(MCAP_MAGIC)))
+    tail = stream.read(len(MCAP_MAGIC))
+    stream.seek(0)
+    if size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC:
+        raise BagError(f"{path} is truncated ({size} bytes, no MCAP footer at the end: was its recorder killed?); "
+                       f"recover its complete chunks with: {recovery_hint(path)}")
+    try:
+        summary = make_reader(stream).get_summary()
+    except (McapError, ValueError, struct.error, EOFError) as error:
+        summary, why = None, f"unreadable summary: {type(error).__name__} {error}".strip()
+    else:
+        why = "no summary section"
+    stream.seek(0)
+    if summary is None:
+        raise BagError(f"{path} is corrupt ({why}); recover its complete chunks with: {recovery_hint(path)}")
+    return summary
+
+
+def parameters_metadata(values: Mapping[str, Any], **reserved: int) -> dict[str, str]:
+    """A ``rpp.parameters./<node>`` record: each value as JSON (bytes as integers),
+    plus the recorder's own ``~<key>`` entries."""
+    record = {name: json.dumps(_jsonable(value)) for name, value in values.items()}
+    record.update({f"{RESERVED_KEY_PREFIX}{key}": str(int(value)) for key, value in reserved.items()})
+    return record
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, (bytes, bytearray)):
+        return list(value)
+    if isinstance(value, (list, tuple)) or type(value).__name__ == "array":
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "tolist"):  # numpy
+        return value.tolist()
+    return value
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
+    """Every Metadata record of a complete bag, ``{name: {key: value}}`` (the last of a
+    name wins, as rosbag2 does with ``rosbag2``). Raises :class:`BagError`."""
+    with open(path, "rb") as stream:
+        open_summary(stream, path)
+        return {record.name: dict(record.metadata) for record in make_reader(stream).iter_metadata()}
+
+
+def run_metadata_from_records(records: Mapping[str, Mapping[str, str]]) -> dict[str, Any]:
+    """:func:`read_run_metadata` from records already read."""
+    scenario = None
+    text = records.get(SCENARIO_METADATA, {}).get("scenario")
+    if text:
+        try:
+            loaded = yaml.safe_load(text)
+        except yaml.YAMLError:
+            loaded = None
+        scenario = loaded if isinstance(loaded, dict) else None
+    parameters: dict[str, dict[str, Any]] = {}
+    times: dict[str, dict[str, int]] = {}
+    for name, record in records.items():
+        if not name.startswith(PARAMETERS_METADATA_PREFIX):
+            continue
+        node = name[len(PARAMETERS_METADATA_PREFIX):]
+        parameters[node] = {k: json.loads(v) for k, v in record.items() if not k.startswith(RESERVED_KEY_PREFIX)}
+        times[node] = {k[1:]: int(v) for k, v in record.items() if k.startswith(RESERVED_KEY_PREFIX)}
+    return {"scenario": scenario, "parameters": parameters, "parameter_times": times}
+
+
+def read_run_metadata(path: str | Path) -> dict[str, Any]:
+    """What ran, from a bag's Metadata records::
+
+        {"scenario": {name, description, duration, rpp_sim: {ros__parameters: ...}, ...} | None,
+         "parameters": {"/rpp_controller": {"joint_pd.kp": [400.0, 380.0, 250.0], ...}, ...},
+         "parameter_times": {"/rpp_controller": {"requested_ns": ..., "received_ns": ...}, ...}}
+
+    ``parameters`` holds each node's values as its ``get_parameters`` service reported
+    them when the recorder discovered it (the start-up values, unless a live change
+    came first: compare ``parameter_times`` with /parameter_events). Raises
+    :class:`BagError` for a file that is not a complete bag."""
+    return run_metadata_from_records(read_metadata(path))
+
+
+@dataclass(frozen=True)
+class ParameterChange:
+    """One live change from a bag's /parameter_events: which node, what was set,
+    the recorder's receive time (``log_time``) and the node's send time (``publish_time``)."""
+
+    log_time: int
+    publish_time: int
+    node: str
+    values: dict[str, Any]
+
+
+def read_parameter_changes(path: str | Path, node: str | None = None) -> list[ParameterChange]:
+    """The ``changed_parameters`` of every ParameterEvent recorded on /parameter_events
+    (of ``node`` only, if given: a fully qualified name like ``/rpp_controller``), in
+    file order. Declarations (``new_parameters``, the start-up values) are left out:
+    they are in the ``rpp.parameters.<node>`` records. Raises :class:`BagError`."""
+    from rcl_interfaces.msg import ParameterEvent
+    from rclpy.parameter import parameter_value_to_python
+    from rclpy.serialization import deserialize_message
+
+    changes = []
+    with open(path, "rb") as stream:
+        summary = open_summary(stream, path)
+        if not any(c.topic == "/parameter_events" for c in summary.channels.values()):
+            return []
+        for _, _, message in make_reader(stream).iter_messages(topics=["/parameter_events"]):
+            event = deserialize_message(message.data, ParameterEvent)
+            if node is not None and event.node != node:
+                continue
+            values = {p.name: parameter_value_to_python(p.value) for p in event.changed_parameters}
+            if values:
+                changes.append(ParameterChange(message.log_time, message.publish_time, event.node, values))
+    return changes

@@ -8,6 +8,16 @@ what the publishers offer, and writes each message with its receive time as
 Run: ``python -m rpp_msgs_py.recorder_node --ros-args -p output:=run.mcap``. SIGINT
 or SIGTERM close the file completely; after a SIGKILL, :func:`rpp_msgs_py.bag.recover`
 repairs it, losing at most ``flush_period`` (item 28).
+
+What ran goes into the bag as MCAP Metadata records (see :mod:`rpp_msgs_py.bag`,
+:func:`~rpp_msgs_py.bag.read_run_metadata`): ``rpp.scenario`` from the read-only
+parameter ``run_metadata`` (the harness fills it), and one ``rpp.parameters./<node>``
+per node of the graph. The recorder asks every node it discovers (hidden ``_`` nodes
+excepted) for its parameters through the standard ``/<node>/list_parameters`` and
+``/<node>/get_parameters`` services, asynchronously: the requests are sent and their
+answers taken by timers on the executor, never waiting in a callback, so the streams
+keep being recorded; a node that does not answer within ``PARAMETER_TIMEOUT_S`` is
+logged and left out. Live changes are recorded on /parameter_events.
 """
 
 from __future__ import annotations
@@ -22,24 +32,31 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import rclpy
+import yaml
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+from rclpy.task import Future
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from rpp_msgs_py.bag import (
     DEFAULT_CHUNK_SIZE,
+    PARAMETERS_METADATA_PREFIX,
+    SCENARIO_METADATA,
     BagWriter,
     message_class,
     message_definition,
+    parameters_metadata,
     qos_profile_to_dict,
     type_hash_from_share,
 )
 from rpp_msgs_py.dds import configure_middleware
+from rpp_msgs_py.params import refuse_unknown_parameters
 
 NODE_NAME = "rpp_recorder"
 #: Subscription queue depth: > 1 s of a 1 kHz topic, so a slow callback drops nothing.
@@ -48,6 +65,12 @@ PERIOD_RANGE_S = (0.01, 60.0)
 #: How often the recorder process takes what its subscriptions have queued.
 POLL_PERIOD_S = 0.01
 CHUNK_SIZE_RANGE = (1024, 1 << 30)
+#: How often the graph is searched for new nodes (their parameters are recorded), at most.
+NODE_DISCOVERY_PERIOD_S = 0.1
+#: How long a node has, from its discovery, to offer and answer its parameter services.
+PARAMETER_TIMEOUT_S = 5.0
+#: Recorder parameters left out of its own rpp.parameters record (``run_metadata`` is rpp.scenario).
+_OWN_PARAMETERS_NOT_RECORDED = ("run_metadata",)
 
 
 def default_output() -> str:
@@ -70,6 +93,8 @@ class RecorderConfig:
     discovery_period: float = 0.5
     chunk_size: int = DEFAULT_CHUNK_SIZE
     flush_period: float = 1.0
+    run_metadata: str = ""
+    record_parameters: bool = True
 
     def __post_init__(self) -> None:
         if not self.output:
@@ -83,6 +108,26 @@ class RecorderConfig:
                 raise ValueError(f"{name}: {value} s is outside {PERIOD_RANGE_S}")
         if not CHUNK_SIZE_RANGE[0] <= self.chunk_size <= CHUNK_SIZE_RANGE[1]:
             raise ValueError(f"chunk_size: {self.chunk_size} is outside {CHUNK_SIZE_RANGE}")
+        if self.run_metadata:
+            try:
+                scenario = yaml.safe_load(self.run_metadata)
+            except yaml.YAMLError as error:
+                raise ValueError(f"run_metadata: not YAML/JSON: {error}") from None
+            if not isinstance(scenario, dict):
+                raise ValueError(f"run_metadata: must be a YAML/JSON mapping, got {type(scenario).__name__}")
+
+
+@dataclass
+class _ParameterFetch:
+    """Asking one node for its parameters: list, then get, within a deadline."""
+
+    node: str
+    deadline: float
+    list_client: Any
+    get_client: Any
+    requested_ns: int = 0
+    future: Future | None = None
+    names: list[str] | None = None
 
 
 def subscription_qos(publishers: Sequence[TopicEndpointInfo]) -> QoSProfile:
@@ -108,7 +153,8 @@ class RecorderNode(Node):
     ``destroy_node``), which completes the file and logs the count per topic.
 
     Parameters (read-only, see :class:`RecorderConfig`): ``output``, ``topics``,
-    ``discovery_period``, ``chunk_size``, ``flush_period``. In-process users pass them
+    ``discovery_period``, ``chunk_size``, ``flush_period``, ``run_metadata``,
+    ``record_parameters``. In-process users pass them
     as ``parameter_overrides`` and poll :meth:`message_counts`, e.g. until N joint
     states are in. Thread-safe: :meth:`message_counts` and :meth:`close` may be called
     from another thread than the one spinning the node.
@@ -117,6 +163,7 @@ class RecorderNode(Node):
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
         self.config = self._declare_parameters()
+        refuse_unknown_parameters(self)
         self._lock = threading.Lock()
         self._bag = BagWriter(
             self.config.output,
@@ -126,9 +173,17 @@ class RecorderNode(Node):
         self._subscriptions_by_topic: dict[str, Subscription] = {}
         self._unrecordable: set[str] = set()
         self._last_log_time_ns = 0
+        self._fetches: dict[str, _ParameterFetch] = {}
+        self._nodes_seen: set[str] = {self.get_fully_qualified_name()}
+        self._write_own_metadata()
         self._discover()
         self._discovery_timer = self.create_timer(self.config.discovery_period, self._discover)
         self._flush_timer = self.create_timer(self.config.flush_period, self._flush)
+        self._node_timer = None
+        if self.config.record_parameters:
+            self._node_timer = self.create_timer(min(NODE_DISCOVERY_PERIOD_S, self.config.discovery_period),
+                                                 self._discover_nodes)
+            self._discover_nodes()
         self.get_logger().info(f"recording to {self.config.output}")
 
     def _declare_parameters(self) -> RecorderConfig:
@@ -166,13 +221,127 @@ class RecorderNode(Node):
                 floating_point_range=[seconds],
             ),
         ).value
+        run_metadata = self.declare_parameter(
+            "run_metadata",
+            "",
+            _read_only(
+                "the run's scenario (after overrides) as YAML/JSON, written as the rpp.scenario metadata record",
+                ParameterType.PARAMETER_STRING,
+            ),
+        ).value
+        record_parameters = self.declare_parameter(
+            "record_parameters",
+            True,
+            _read_only(
+                "ask every node discovered for its parameters (rpp.parameters./<node> metadata records)",
+                ParameterType.PARAMETER_BOOL,
+            ),
+        ).value
         return RecorderConfig(
             output=output,
             topics=tuple(topics or ()),
             discovery_period=discovery_period,
             chunk_size=chunk_size,
             flush_period=flush_period,
+            run_metadata=run_metadata,
+            record_parameters=record_parameters,
         )
+
+    def _write_own_metadata(self) -> None:
+        """rpp.scenario (if given) and the recorder's own rpp.parameters record."""
+        now = time.time_ns()
+        if self.config.run_metadata:
+            self._bag.add_metadata(SCENARIO_METADATA, {"scenario": self.config.run_metadata})
+        if self.config.record_parameters:
+            values = {name: parameter.value for name, parameter in sorted(self._parameters.items())
+                      if name not in _OWN_PARAMETERS_NOT_RECORDED}
+            self._bag.add_metadata(PARAMETERS_METADATA_PREFIX + self.get_fully_qualified_name(),
+                                   parameters_metadata(values, requested_ns=now, received_ns=now))
+
+    # --- the parameters of the graph's nodes ------------------------------------
+    def parameters_pending(self) -> list[str]:
+        """The nodes whose parameters are being asked for (not yet answered or given up)."""
+        return sorted(self._fetches)
+
+    def _discover_nodes(self) -> None:
+        """Start asking each new node for its parameters; advance the requests under way."""
+        for name, namespace in self.get_node_names_and_namespaces():
+            if name.startswith("_"):  # hidden nodes (ros2cli daemon and the like)
+                continue
+            node = (namespace.rstrip("/") + "/" + name) if namespace else "/" + name
+            if node in self._nodes_seen:
+                continue
+            self._nodes_seen.add(node)
+            self._fetches[node] = _ParameterFetch(
+                node,
+                time.monotonic() + PARAMETER_TIMEOUT_S,
+                self.create_client(ListParameters, f"{node}/list_parameters"),
+                self.create_client(GetParameters, f"{node}/get_parameters"),
+            )
+        for fetch in list(self._fetches.values()):
+            self._advance_fetch(fetch)
+
+    def _advance_fetch(self, fetch: _ParameterFetch) -> None:
+        """One step of the request chain: service ready -> list -> get -> write. Never waits."""
+        if fetch.future is not None and fetch.future.done():
+            try:
+                result = fetch.future.result()
+            except Exception as error:  # noqa: BLE001 - whatever the call raised, this node is given up
+                result = None
+                self.get_logger().debug(f"{fetch.node}: {error}")
+            fetch.future = None
+            if result is None:
+                self._end_fetch(fetch, "the service call failed")
+                return
+            if fetch.names is None:
+                fetch.names = sorted(set(result.result.names))
+                self._send(fetch, fetch.get_client, GetParameters.Request(names=fetch.names))
+            else:
+                self._write_parameters(fetch, result.values)
+                self._end_fetch(fetch)
+                return
+        if fetch.future is None and fetch.names is None:
+            if fetch.list_client.service_is_ready() and fetch.get_client.service_is_ready():
+                fetch.requested_ns = time.time_ns()
+                self._send(fetch, fetch.list_client, ListParameters.Request(prefixes=[], depth=0))
+        if fetch.node in self._fetches and time.monotonic() > fetch.deadline:
+            self._end_fetch(fetch, f"no answer from its parameter services within {PARAMETER_TIMEOUT_S:g} s")
+
+    def _send(self, fetch: _ParameterFetch, client: Any, request: Any) -> None:
+        """Send a request; its answer advances the chain at once (the done callback runs
+        in the executor's thread, when the response is taken), the node timer otherwise."""
+        future = client.call_async(request)
+        fetch.future = future
+
+        def answered(_: Future) -> None:
+            if self._fetches.get(fetch.node) is fetch and fetch.future is future:
+                self._advance_fetch(fetch)
+
+        future.add_done_callback(answered)
+
+    def _write_parameters(self, fetch: _ParameterFetch, values: Sequence[Any]) -> None:
+        names = fetch.names or []
+        if len(values) != len(names):
+            self.get_logger().warning(f"{fetch.node}/get_parameters answered {len(values)} values "
+                                      f"for {len(names)} names; not recording its parameters")
+            return
+        decoded = {name: parameter_value_to_python(value) for name, value in zip(names, values)}
+        record = parameters_metadata(decoded, requested_ns=fetch.requested_ns, received_ns=time.time_ns())
+        with self._lock:
+            if self._bag.closed:
+                return
+            self._bag.add_metadata(PARAMETERS_METADATA_PREFIX + fetch.node, record)
+        self.get_logger().info(f"recorded the {len(names)} parameters of {fetch.node}")
+
+    def _end_fetch(self, fetch: _ParameterFetch, failure: str = "") -> None:
+        if failure:
+            self.get_logger().warning(f"not recording the parameters of {fetch.node}: {failure}")
+        self._fetches.pop(fetch.node, None)
+        if fetch.future is not None:
+            fetch.future.cancel()
+            fetch.future = None
+        self.destroy_client(fetch.list_client)
+        self.destroy_client(fetch.get_client)
 
     def message_counts(self) -> dict[str, int]:
         """Messages recorded so far per subscribed topic (zeros included)."""
@@ -186,6 +355,8 @@ class RecorderNode(Node):
                 return
             self._discovery_timer.cancel()
             self._flush_timer.cancel()
+            if self._node_timer is not None:
+                self._node_timer.cancel()
             self._bag.close()
             counts = self._bag.message_counts()
         listing = ", ".join(f"{topic}: {count}" for topic, count in counts.items())
@@ -292,6 +463,16 @@ def drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: 
         idle = idle + 1 if sum(recorder.message_counts().values()) == before else 0
 
 
+def finish_parameter_requests(executor: SingleThreadedExecutor, recorder: RecorderNode,
+                              timeout_s: float = 2.0) -> None:
+    """Before a close: give the parameter requests under way up to ``timeout_s`` to be
+    answered (a node discovered just before the stop), recording meanwhile."""
+    deadline = time.monotonic() + timeout_s
+    while recorder.parameters_pending() and time.monotonic() < deadline:
+        recorder.take_all()
+        executor.spin_once(timeout_sec=0.01)
+
+
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``rpp_recorder``: record until SIGINT or SIGTERM, then drain
     the subscriptions and close the file."""
@@ -313,6 +494,7 @@ def main(args: list[str] | None = None) -> None:
             recorder.take_all()
             executor.spin_once(timeout_sec=0.0)
             stop.wait(POLL_PERIOD_S)
+        finish_parameter_requests(executor, recorder)
         drain(executor, recorder)
     except ExternalShutdownException:
         pass

@@ -26,6 +26,7 @@ ADMITTANCE_REFERENCE_COMMAND = "/rpp/admittance/reference_command"  # input: the
 ADMITTANCE_STATE = "/rpp/admittance/state"            # output: the outer loop's z = x_d - x_t, zdot
 CONTROLLER_STATE = "/rpp/controller/state"            # output: a law's own state (pi_hat, x_F, ...)
 SIM_STATUS = "/rpp/sim/status"
+DIAGNOSTICS = "/diagnostics"                          # diagnostic_msgs/DiagnosticArray, the ROS convention
 PARAMETER_EVENTS = "/parameter_events"
 ROSOUT = "/rosout"
 

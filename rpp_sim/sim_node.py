@@ -20,11 +20,39 @@ Stepping modes (parameter ``mode``, read-only):
   answer comes within ``command_timeout`` wall seconds the run stops with an error
   naming the topic and the state it waited for. A malformed command is dropped with
   the reason and that step runs the safe behaviour, so the simulation keeps stepping.
-- ``realtime``: steps on a wall timer with the last valid command; when that command
-  is older than ``command_timeout`` the safe behaviour applies (with a warning), never a stale torque.
+- ``realtime``: steps on a wall timer with the last valid command; a malformed one is
+  dropped and changes nothing (the last valid one stays in force). A command is taken
+  only if it answers a recent state: stamped at most ``command_timeout`` (in sim time)
+  before the newest state and not after it (a command from before a reset is later than
+  the state); else it is ignored as stale (counted). When the command in force is older
+  than ``command_timeout`` (wall time since it came, or sim time since the state it
+  answers) the safe behaviour applies (with a warning), never a stale torque.
+
+A run of ``duration`` = N dt steps publishes N + 1 states, t = 0 ... duration: the last
+one, the state the run ends in, is answered by the controller (in lockstep the run is
+"done" when that answer comes, or after ``command_timeout``) but that answer is not applied.
 
 Safe behaviour (``timeout_behavior``): ``brake`` applies tau = -brake_damping * qdot
 (a joint brake: the arm comes to rest, sagging slowly under gravity); ``zero`` applies no torque.
+
+Effort limits: ``torque_limit`` empty (the default) saturates each joint to the URDF's
+``<limit effort>`` (config/robot.yaml ``effort_max``); values override per joint, 0 for a
+joint meaning no saturation. Steps in which a joint was clipped are counted.
+
+Failures end the run cleanly, with status "failed" and the reason, the node staying up
+(services answer): a diverging step (a non-finite or runaway state, see
+:class:`~rpp_sim.simulator.DivergenceError`: never published), a second simulator on the
+domain (another publisher of /joint_states or /rpp/sim/status, seen on two graph checks
+0.25 s apart: refused before the start, stopped during the run), or any unexpected
+exception in a callback (logged once, with its traceback).
+
+Status: ``/rpp/sim/status`` (latched JSON: status, steps, t, dropped_commands, reason,
+saturated_steps, stale_command_steps, stale_commands, safe_behavior_steps,
+real_time_factor) on every change of state and at ``status_rate`` (wall Hz) meanwhile;
+``/diagnostics`` (diagnostic_msgs/DiagnosticArray, one status "rpp_sim: simulation",
+hardware_id "rpp") every ``diagnostic_period`` wall seconds and on every change of state:
+OK while running cleanly, WARN when commands were dropped, ignored as stale or saturated,
+or the safe behaviour ran, since the last report, ERROR once failed.
 
 Services: ``~/pause``, ``~/resume``, ``~/reset`` (std_srvs/Trigger).
 """
@@ -34,10 +62,12 @@ from __future__ import annotations
 import json
 import sys
 import time
-from typing import Any, Mapping
+import traceback
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -51,12 +81,16 @@ from rpp_msgs_py import cdr, convert, dds, topics
 from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 
-from .description import JOINT_NAMES
 from .model import ROBOTS, ArmModel, RppModel, load_model
-from .simulator import Disturbance, SimConfig, Simulation, Wall
+from .simulator import DivergenceError, Disturbance, SimConfig, Simulation, Wall, effort_limits
 
 MODES = ("lockstep", "realtime")
 TIMEOUT_BEHAVIORS = ("brake", "zero")
+#: The name and hardware id of the simulator's DiagnosticStatus on /diagnostics.
+DIAGNOSTIC_NAME, HARDWARE_ID = "rpp_sim: simulation", "rpp"
+#: Wall seconds between two looks at the graph for another simulator; it must be seen on
+#: two looks in a row (a node that is going away leaves the graph a little later).
+GRAPH_CHECK_PERIOD = 0.25
 
 
 def parameter_specs() -> list[ParamSpec]:
@@ -70,8 +104,8 @@ def parameter_specs() -> list[ParamSpec]:
                   read_only=True, choices=ROBOTS),
         ParamSpec("robot_parameters_file", "str", "", "the robot's parameter YAML (empty: config/robot.yaml for "
                   "rpp, config/link1dof.yaml for link1dof)", read_only=True),
-        float_spec("duration", 0.0, "sim time after which the run ends, s (0: run until stopped)", minimum=0.0,
-                   maximum=1e6),
+        float_spec("duration", 0.0, "sim time after which the run ends, s (0: run until stopped); a run of N "
+                   "steps publishes N + 1 states, the last at t = duration", minimum=0.0, maximum=1e6),
         ParamSpec("exit_on_done", "bool", False, "shut the node down when the duration is reached",
                   read_only=True),
         busy_wait_spec("the next command (lockstep)"),
@@ -81,8 +115,9 @@ def parameter_specs() -> list[ParamSpec]:
                   read_only=True, minimum=0, maximum=100),
         floats_spec("q0", (), f"initial joint positions, used at start and reset ({per_joint})"),
         floats_spec("qdot0", (), f"initial joint velocities ({per_joint})"),
-        floats_spec("torque_limit", (), f"per-joint saturation |tau| <= limit, 0: none ({per_joint})",
-                    minimum=0.0),
+        floats_spec("torque_limit", (), "per-joint saturation |tau| <= limit (N m or N), one value per joint of "
+                    "the robot; empty (the default): the URDF's effort limits (<limit effort>, from effort_max "
+                    "of the robot's parameter YAML); 0 for a joint: no saturation of that joint", minimum=0.0),
         ParamSpec("wall.enabled", "bool", d.wall.enabled, "contact wall on or off: the plane normal to frame-0 "
                   "axis wall.axis at wall.position, the environment on wall.side (robot rpp only: it needs the "
                   "end-effector kinematics)"),
@@ -105,9 +140,15 @@ def parameter_specs() -> list[ParamSpec]:
         ParamSpec("disturbance.seed", "int", d.disturbance.seed, "noise seed", read_only=True, minimum=0,
                   maximum=2**31 - 1),
         float_spec("command_timeout", 5.0, "wall seconds without a (fresh) command before the safe behaviour "
-                   "(realtime) or an error (lockstep)", minimum=1e-3, maximum=3600.0),
+                   "(realtime) or an error (lockstep); in realtime also how much older (sim time) than the newest "
+                   "state a command may answer before it is ignored as stale", minimum=1e-3, maximum=3600.0),
         ParamSpec("timeout_behavior", "str", "brake", "what a missing command leads to", choices=TIMEOUT_BEHAVIORS),
         float_spec("brake_damping", 5.0, "brake: tau = -brake_damping * qdot", minimum=0.0, maximum=1e4),
+        float_spec("status_rate", 2.0, f"{topics.SIM_STATUS} progress messages per wall second while running "
+                   "(besides one on every change of state)", read_only=True, minimum=0.1, maximum=100.0),
+        float_spec("diagnostic_period", 1.0, f"wall seconds between two {topics.DIAGNOSTICS} reports (besides one on "
+                   "every change of state), as diagnostic_updater.period", read_only=True, minimum=0.01,
+                   maximum=60.0),
     ] + [float_spec(f"publish_rate.{topic}", rate, f"{description}: messages per second of sim time (0: every "
                     "step; /joint_states always goes out every step)", minimum=0.0, maximum=1e6)
          for topic, rate, description in PUBLISH_RATES]
@@ -125,24 +166,33 @@ PUBLISH_RATES = (
 )
 
 
-#: The per-joint parameters: empty means zeros, one per joint of the robot.
+#: The per-joint parameters: one value per joint, or empty for the default: zeros, one per
+#: joint, except torque_limit, whose default is the URDF's effort limits.
 PER_JOINT = ("q0", "qdot0", "torque_limit", "disturbance.amplitude")
 
 
-def sim_config(values: Mapping[str, Any], nq: int = len(JOINT_NAMES)) -> SimConfig:
-    """The SimConfig the parameter values describe for a robot of ``nq`` joints (default:
-    the RPP arm's 3), an empty per-joint value standing for zeros(nq). Not validated here:
-    SimConfig.validate(model) checks every length against the model, in one place."""
-    def per_joint(name: str) -> tuple[float, ...]:
-        return tuple(values[name]) if len(values[name]) else (0.0,) * nq
+def sim_config(values: Mapping[str, Any], model: ArmModel) -> SimConfig:
+    """The SimConfig the parameter values describe for ``model``: an empty per-joint value
+    stands for zeros(nq), an empty ``torque_limit`` for the URDF's effort limits
+    (:func:`~rpp_sim.simulator.effort_limits`). Not validated here: SimConfig.validate(model)
+    checks every length against the model, in one place."""
+    nq = model.nq
+
+    def per_joint(name: str, default: tuple[float, ...] | None = None) -> tuple[float, ...]:
+        return tuple(values[name]) if len(values[name]) else (default or (0.0,) * nq)
 
     return SimConfig(
-        dt=values["dt"], q0=per_joint("q0"), qdot0=per_joint("qdot0"), torque_limit=per_joint("torque_limit"),
+        dt=values["dt"], q0=per_joint("q0"), qdot0=per_joint("qdot0"),
+        torque_limit=per_joint("torque_limit", tuple(float(x) for x in effort_limits(model))),
         wall=Wall(values["wall.enabled"], axis=values["wall.axis"], position=values["wall.position"],
                   side=values["wall.side"], stiffness=values["wall.stiffness"], damping=values["wall.damping"]),
         disturbance=Disturbance(values["disturbance.kind"], per_joint("disturbance.amplitude"),
                                 values["disturbance.omega"], values["disturbance.seed"]),
     )
+
+
+def _fully_qualified(name: str, namespace: str) -> str:
+    return namespace.rstrip("/") + "/" + name
 
 
 class SimNode(Node):
@@ -166,32 +216,50 @@ class SimNode(Node):
         self.pose_pub = topics.stream_publisher(self, PoseStamped, topics.EE_POSE)
         self.clock_pub = topics.stream_publisher(self, Clock, topics.CLOCK)
         self.status_pub = self.create_publisher(String, topics.SIM_STATUS, topics.LATCHED_QOS)
+        # As diagnostic_updater publishes: rclpy's default QoS (reliable, volatile, depth 10).
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
         self.create_publisher(String, topics.ROBOT_DESCRIPTION, topics.LATCHED_QOS).publish(
             String(data=self.model.urdf))
         self._codec = cdr.JointStateCodec(self.model.joint_names)
         self._wrench_codec = cdr.WrenchStampedCodec(topics.FRAME0)
-        self.command_sub = topics.stream_subscription(self, JointState, topics.EFFORT_COMMAND, self._on_command,
+        self.command_sub = topics.stream_subscription(self, JointState, topics.EFFORT_COMMAND,
+                                                      self._guarded("the effort command callback", self._on_command),
                                                       raw=True)
-        self.create_service(Trigger, "~/pause", self._srv_pause)
-        self.create_service(Trigger, "~/resume", self._srv_resume)
-        self.create_service(Trigger, "~/reset", self._srv_reset)
+        for name, handler in (("pause", self._srv_pause), ("resume", self._srv_resume), ("reset", self._srv_reset)):
+            self.create_service(Trigger, f"~/{name}", self._guarded_service(name, handler))
 
         self.status = "waiting"          # waiting -> running <-> paused -> done | failed
         self.reason = ""
-        self.dropped_commands = 0
+        self.dropped_commands = 0        # malformed commands, dropped with their reason
         self.last_drop_reason = ""
+        self.stale_commands = 0          # commands answering no recent state, ignored
+        self.stale_command_steps = 0     # realtime: steps applied with a command older than the state stepped from
+        self.safe_behavior_steps = 0     # steps run under the safe behaviour
         self._awaiting_ns: int | None = None      # lockstep: stamp of the state awaiting its command
+        self._latest_state_ns: int | None = None  # stamp of the newest state published
+        self._final = False              # the state at t = duration is out: its answer ends the run (lockstep)
         self._published_wall = 0.0
         self._started = False
         self._held_command: np.ndarray | None = None   # lockstep: the answer that arrived while paused
-        self._last_command: np.ndarray | None = None   # realtime: last valid command and its arrival
+        self._last_command: np.ndarray | None = None   # realtime: last valid command, the state it answers, arrival
+        self._last_command_ns = 0
         self._last_command_wall = 0.0
         self._timed_out = False
         self._created_wall = time.monotonic()
-        self.create_timer(0.01, self._supervise)
+        self._stepped = 0                # steps taken while running, across resets (real-time factor)
+        self._running_wall = 0.0         # wall seconds spent running, up to _running_since
+        self._running_since: float | None = None
+        self._others = ""                # another simulator seen at the last graph check ('' : none)
+        self._graph_check_due = 0.0
+        self._start_after: float | None = None    # ready: start once the graph was looked at again
+        self._unexpected_logged = False
+        self._reported: tuple[int, ...] = self._warning_counts()   # the counts at the last diagnostics
+        self.create_timer(0.01, self._guarded("the supervision timer", self._supervise))
         if self.mode == "realtime":
-            self.create_timer(v["dt"], self._realtime_tick)
-        self._publish_status()
+            self.create_timer(v["dt"], self._guarded("the real-time step timer", self._realtime_tick))
+        self.create_timer(1.0 / v["status_rate"], self._guarded("the status timer", self._on_status_timer))
+        self.create_timer(v["diagnostic_period"], self._guarded("the diagnostics timer", self._publish_diagnostics))
+        self._report()
 
     # --- parameters ----------------------------------------------------------
     def _build(self, values: Mapping[str, Any]) -> SimConfig:
@@ -202,7 +270,7 @@ class SimNode(Node):
             if rate * values["dt"] > 1.0 + 1e-9:
                 raise ValueError(f"publish_rate.{topic} = {rate} Hz is faster than the step rate 1/dt = "
                                  f"{1.0 / values['dt']:g} Hz (0 means every step)")
-        return sim_config(values, self.model.nq).validate(self.model)
+        return sim_config(values, self.model).validate(self.model)
 
     def _apply(self, config: SimConfig, changed: set[str]) -> None:
         if self.sim is None:
@@ -217,6 +285,40 @@ class SimNode(Node):
         v = self.params.values
         return int(round(v["duration"] / v["dt"])) if v["duration"] > 0 else 0
 
+    # --- no exception escapes a callback ---------------------------------------
+    def _guarded(self, where: str, callback: Callable[..., None]) -> Callable[..., None]:
+        """``callback``, with any exception turned into a failed run (see :meth:`_unexpected`)."""
+        def guarded(*args: Any) -> None:
+            try:
+                callback(*args)
+            except Exception as exc:  # noqa: BLE001 - the node must outlive it: the run fails instead
+                self._unexpected(where, exc)
+        return guarded
+
+    def _guarded_service(self, name: str, handler: Callable[[Any, Any], Any]) -> Callable[[Any, Any], Any]:
+        def guarded(request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+            try:
+                return handler(request, response)
+            except Exception as exc:  # noqa: BLE001
+                self._unexpected(f"the ~/{name} service", exc)
+                response.success, response.message = False, f"{name} failed: {type(exc).__name__}: {exc}"
+                return response
+        return guarded
+
+    def _unexpected(self, where: str, exc: Exception) -> None:
+        """An exception in ``where``: the run fails with it as the reason; the first one is
+        logged with its traceback. Quiet while the context shuts down (SIGINT mid-callback)."""
+        if not self.context.ok():
+            return
+        try:
+            if not self._unexpected_logged:
+                self._unexpected_logged = True
+                self.get_logger().error(f"unexpected error in {where}:\n{traceback.format_exc()}")
+            if not self.finished:
+                self._finish("failed", f"unexpected error in {where}: {type(exc).__name__}: {exc}")
+        except Exception:  # noqa: BLE001 - e.g. the context went away meanwhile: nothing left to tell
+            pass
+
     # --- publishing ----------------------------------------------------------
     def _publish_state(self, tau_applied: np.ndarray) -> None:
         """Publish the current state (in lockstep: and await the command answering it)."""
@@ -224,6 +326,7 @@ class SimNode(Node):
         stamp_ns = convert.sim_time_ns(t)
         if self.mode == "lockstep":
             self._awaiting_ns = stamp_ns
+        self._latest_state_ns = stamp_ns
         # Joint states first: they are what the controller answers, on the critical path of
         # lockstep. A controller that needs h_e holds the state until its wrench arrives.
         self.state_pub.publish(self._codec.encode(stamp_ns, sim.q, sim.qdot, tau_applied))
@@ -235,28 +338,84 @@ class SimNode(Node):
         if self.throttles["clock"].due(stamp_ns):
             self.clock_pub.publish(Clock(clock=convert.time_msg(t)))
 
+    def status_report(self) -> dict[str, Any]:
+        """What /rpp/sim/status says (and /diagnostics, as key-values)."""
+        running = self._running_wall + (time.monotonic() - self._running_since if self._running_since else 0.0)
+        rtf = self._stepped * self.sim.config.dt / running if running > 0 else 0.0
+        return {"status": self.status, "steps": self.sim.step_count, "t": self.sim.t,
+                "dropped_commands": self.dropped_commands, "reason": self.reason,
+                "saturated_steps": self.sim.saturated_steps, "stale_command_steps": self.stale_command_steps,
+                "stale_commands": self.stale_commands, "safe_behavior_steps": self.safe_behavior_steps,
+                "real_time_factor": round(rtf, 4)}
+
     def _publish_status(self) -> None:
-        self.status_pub.publish(String(data=json.dumps({
-            "status": self.status, "steps": self.sim.step_count, "t": self.sim.t,
-            "dropped_commands": self.dropped_commands, "reason": self.reason})))
+        self.status_pub.publish(String(data=json.dumps(self.status_report())))
+
+    def _on_status_timer(self) -> None:
+        if self.status == "running":
+            self._publish_status()
+
+    def _warning_counts(self) -> tuple[int, ...]:
+        return (self.dropped_commands, self.stale_commands, self.sim.saturated_steps, self.safe_behavior_steps)
+
+    def _publish_diagnostics(self) -> None:
+        """One DiagnosticStatus: ERROR once failed; WARN when commands were dropped or ignored
+        as stale, torques saturated or the safe behaviour ran since the last report (or it is
+        in force now); OK otherwise. The counts (since the start) as key-values."""
+        report = self.status_report()
+        counts = self._warning_counts()
+        recent = [f"{now - before} {what}" for now, before, what in zip(
+            counts, self._reported, ("commands dropped", "stale commands ignored", "saturated steps",
+                                     "steps under the safe behaviour")) if now > before]
+        self._reported = counts
+        if self.status == "failed":
+            level, message = DiagnosticStatus.ERROR, f"failed: {self.reason}"
+        elif recent or self._timed_out:
+            level = DiagnosticStatus.WARN
+            message = f"{self.status}: " + ", ".join(
+                recent + ([f"no fresh command, '{self.params.values['timeout_behavior']}' in force"]
+                          if self._timed_out else [])) + (" since the last report" if recent else "")
+        else:
+            level, message = DiagnosticStatus.OK, self.status
+        array = DiagnosticArray()
+        array.header.stamp = self.get_clock().now().to_msg()
+        array.status = [DiagnosticStatus(level=level, name=DIAGNOSTIC_NAME, hardware_id=HARDWARE_ID, message=message,
+                                         values=[KeyValue(key=k, value=str(v)) for k, v in report.items()])]
+        self.diagnostics_pub.publish(array)
+
+    def _report(self) -> None:
+        """A change of state: status and diagnostics at once."""
+        self._publish_status()
+        self._publish_diagnostics()
 
     def _safe_torque(self) -> np.ndarray:
+        self.safe_behavior_steps += 1
         if self.params.values["timeout_behavior"] == "brake":
             return -self.params.values["brake_damping"] * self.sim.qdot
         return np.zeros(self.model.nq)
 
+    def _set_running(self, running: bool) -> None:
+        """Keep the wall time spent running (the real-time factor's denominator)."""
+        now = time.monotonic()
+        if self._running_since is not None:
+            self._running_wall += now - self._running_since
+        self._running_since = now if running else None
+
     def _finish(self, status: str, reason: str = "") -> None:
         self.status, self.reason = status, reason
         self._awaiting_ns = None
+        self._final = False
+        self._set_running(False)
         (self.get_logger().error if status == "failed" else self.get_logger().info)(
             f"run {status} after {self.sim.step_count} steps (t = {self.sim.t:.3f} s)"
             + (f": {reason}" if reason else ""))
-        self._publish_status()
+        self._report()
 
     def wait_for_readers(self, timeout_s: float = 5.0) -> None:
         """Before exiting: wait until reliable readers acknowledged what was published
         (the final status, the last states), so that nothing is lost with the process."""
-        for pub in (self.state_pub, self.wrench_pub, self.pose_pub, self.clock_pub, self.status_pub):
+        for pub in (self.state_pub, self.wrench_pub, self.pose_pub, self.clock_pub, self.status_pub,
+                    self.diagnostics_pub):
             pub.wait_for_all_acked(Duration(seconds=timeout_s))
 
     @property
@@ -265,24 +424,38 @@ class SimNode(Node):
 
     # --- stepping ------------------------------------------------------------
     def _advance(self, tau_command: np.ndarray) -> None:
-        """One step under tau_command, then publish the new state (or finish)."""
-        tau = self.sim.step(tau_command)
-        if self.duration_steps and self.sim.step_count >= self.duration_steps:
-            self._finish("done")
+        """One step under tau_command, then publish the new state; at the duration that
+        state is the last (lockstep: its answer, not applied, ends the run)."""
+        try:
+            tau = self.sim.step(tau_command)
+        except DivergenceError as exc:     # the state was not advanced: nothing bad is published
+            self._finish("failed", str(exc))
             return
+        self._stepped += 1
         self._publish_state(tau)
+        if self.duration_steps and self.sim.step_count >= self.duration_steps:
+            if self.mode == "lockstep":
+                self._final = True
+            else:
+                self._finish("done")
 
     def _start(self) -> None:
         self._started = True
         self.status = "running"
+        self._set_running(True)
         self._last_command_wall = time.monotonic()
-        self._publish_status()
+        self._report()
         self._publish_state(np.zeros(self.model.nq))
 
     def _drop(self, what: str, reason: str) -> None:
         self.dropped_commands += 1
         self.last_drop_reason = reason
         self.get_logger().warning(f"dropped effort command {what}: {reason}", throttle_duration_sec=1.0)
+
+    def _stale(self, stamp_ns: int, why: str) -> None:
+        self.stale_commands += 1
+        self.get_logger().warning(f"ignored effort command stamped {stamp_ns * 1e-9:.6f} s: {why}",
+                                  throttle_duration_sec=1.0)
 
     def _on_command(self, data: bytes) -> None:
         """An effort command, as CDR bytes (decoded here: cheaper than a message object)."""
@@ -298,22 +471,45 @@ class SimNode(Node):
             tau = None
             self._drop(f"stamped {stamp_ns} ns", str(exc))
         if self.mode == "realtime":
-            if tau is not None:
-                self._last_command, self._last_command_wall = tau, time.monotonic()
+            self._on_realtime_command(stamp_ns, tau)
             return
         if stamp_ns != self._awaiting_ns:
-            return   # stale: it answers an earlier state (e.g. before a reset)
+            if self.status in ("running", "paused") and self._started:
+                self._stale(stamp_ns, f"it answers no state awaiting a command (awaiting "
+                                      f"{(self._awaiting_ns or 0) * 1e-9:.6f} s; e.g. from before a reset)")
+            return
+        if self._final:
+            self._finish("done")     # the answer to the state at t = duration: the run is complete
+            return
         tau = self._safe_torque() if tau is None else tau
         if self.status == "paused":
             self._held_command = tau   # applied on resume
         elif self.status == "running":
             self._advance(tau)
 
+    def _on_realtime_command(self, stamp_ns: int, tau: np.ndarray | None) -> None:
+        """Real time: a valid command answering a recent state becomes the command in force."""
+        if tau is None or self.status not in ("running", "paused"):
+            return      # dropped (counted): the command in force stays, nothing changes
+        latest = self._latest_state_ns
+        timeout_ns = int(self.params.values["command_timeout"] * 1e9)
+        if latest is None or stamp_ns > latest:
+            self._stale(stamp_ns, f"no state published at that time (newest {(latest or 0) * 1e-9:.6f} s; "
+                                  "e.g. from before a reset)")
+        elif latest - stamp_ns > timeout_ns:
+            self._stale(stamp_ns, f"it answers a state {(latest - stamp_ns) * 1e-9:.3f} s older than the newest, "
+                                  f"beyond command_timeout")
+        else:
+            self._last_command, self._last_command_ns, self._last_command_wall = tau, stamp_ns, time.monotonic()
+
     def _realtime_tick(self) -> None:
         if self.status != "running":
             return
+        timeout = self.params.values["command_timeout"]
+        state_ns = convert.sim_time_ns(self.sim.t)
         age = time.monotonic() - self._last_command_wall
-        if self._last_command is None or age > self.params.values["command_timeout"]:
+        if (self._last_command is None or age > timeout
+                or (state_ns - self._last_command_ns) * 1e-9 > timeout):
             if not self._timed_out:
                 self.get_logger().warning(
                     f"no fresh command on {topics.EFFORT_COMMAND} for {age:.3f} s: applying the "
@@ -322,28 +518,75 @@ class SimNode(Node):
             self._advance(self._safe_torque())
         else:
             self._timed_out = False
+            if self._last_command_ns < state_ns:
+                self.stale_command_steps += 1
             self._advance(self._last_command)
 
+    # --- supervision ---------------------------------------------------------
+    def _other_simulators(self) -> str:
+        """Who else publishes /joint_states or /rpp/sim/status on this domain ('': nobody):
+        their fully qualified node names."""
+        me = (self.get_name(), self.get_namespace())
+        others: list[str] = []
+        for topic in (topics.JOINT_STATES, topics.SIM_STATUS):
+            infos = self.get_publishers_info_by_topic(topic)
+            mine = sum((i.node_name, i.node_namespace) == me for i in infos)
+            others += [_fully_qualified(i.node_name, i.node_namespace) for i in infos
+                       if (i.node_name, i.node_namespace) != me]
+            if mine > 1:
+                others.append(f"{_fully_qualified(*me)} (another node of this very name)")
+        return ", ".join(dict.fromkeys(others))
+
+    def _check_graph(self) -> bool:
+        """Look for another simulator (every GRAPH_CHECK_PERIOD); True once it is seen on
+        two looks in a row, and the run failed."""
+        now = time.monotonic()
+        if now < self._graph_check_due:
+            return False
+        self._graph_check_due = now + GRAPH_CHECK_PERIOD
+        others, seen_before = self._other_simulators(), self._others
+        self._others = others
+        if not (others and seen_before):
+            return False
+        what = f"another simulator on this ROS domain publishes {topics.JOINT_STATES} or {topics.SIM_STATUS}: {others}"
+        if self._started:
+            self._finish("failed", f"{what}; stopping, since a controller would answer both (one simulator per domain)")
+        else:
+            self._finish("failed", f"refusing to start: {what} (one simulator per domain)")
+        return True
+
     def _supervise(self) -> None:
-        if self.finished:
+        if self.finished or self._check_graph():
             return
+        v = self.params.values
         if self.status == "waiting":
-            ready = self.state_pub.get_subscription_count() >= self.params.values["min_subscribers"]
+            ready = self.state_pub.get_subscription_count() >= v["min_subscribers"]
             if self.mode == "lockstep":
                 ready = ready and self.command_sub.get_publisher_count() >= 1
-            if ready and self.params.values["start_paused"]:
+            now = time.monotonic()
+            if ready and self._start_after is None:
+                # Discovery brings the readers and another simulator alike: look at the graph
+                # once more, GRAPH_CHECK_PERIOD from now, before the first state goes out.
+                self._start_after = self._graph_check_due = now + GRAPH_CHECK_PERIOD
+            if ready and (now < (self._start_after or 0.0) or self._others):
+                pass     # not yet looked again, or another simulator seen: the next look confirms it or clears it
+            elif ready and v["start_paused"]:
                 self.status = "paused"
-                self._publish_status()
+                self._report()
             elif ready:
                 self._start()
-            elif self.mode == "lockstep" and time.monotonic() - self._created_wall > self.params.values["command_timeout"]:
+            elif self.mode == "lockstep" and time.monotonic() - self._created_wall > v["command_timeout"]:
                 self._finish("failed", f"no controller publishing on {topics.EFFORT_COMMAND} (or fewer than "
-                             f"{self.params.values['min_subscribers']} readers of {topics.JOINT_STATES}) within "
-                             f"{self.params.values['command_timeout']:.1f} s")
+                             f"{v['min_subscribers']} readers of {topics.JOINT_STATES}) within "
+                             f"{v['command_timeout']:.1f} s")
             return
         if self.mode == "lockstep" and self.status == "running" and self._awaiting_ns is not None:
             waited = time.monotonic() - self._published_wall
-            if waited > self.params.values["command_timeout"]:
+            if waited > v["command_timeout"] and self._final:
+                self.get_logger().warning(f"no answer to the final state (t = {self.sim.t:.3f} s) on "
+                                          f"{topics.EFFORT_COMMAND} within {waited:.1f} s")
+                self._finish("done")
+            elif waited > v["command_timeout"]:
                 self._finish("failed", f"no command on {topics.EFFORT_COMMAND} answering the state at "
                              f"t = {self._awaiting_ns * 1e-9:.3f} s within {waited:.1f} s (is a controller running?)")
 
@@ -353,7 +596,8 @@ class SimNode(Node):
             response.success, response.message = False, f"cannot pause: simulator is {self.status}"
             return response
         self.status = "paused"
-        self._publish_status()
+        self._set_running(False)
+        self._report()
         response.success, response.message = True, f"paused at t = {self.sim.t:.3f} s"
         return response
 
@@ -362,12 +606,18 @@ class SimNode(Node):
             response.success, response.message = False, f"cannot resume: simulator is {self.status}"
             return response
         if not self._started:
+            if self._others:
+                response.success, response.message = False, (
+                    f"cannot start: another simulator publishes {topics.JOINT_STATES} or {topics.SIM_STATUS}: "
+                    f"{self._others}")
+                return response
             self._start()
             response.success, response.message = True, "started at t = 0"
             return response
         self.status = "running"
+        self._set_running(True)
         self._last_command_wall = time.monotonic()
-        self._publish_status()
+        self._report()
         held, self._held_command = self._held_command, None
         if held is not None:
             self._advance(held)
@@ -380,6 +630,7 @@ class SimNode(Node):
             return response
         self.sim.reset()
         self._last_command = self._held_command = None
+        self._final = False
         if self.status in ("running", "paused"):
             self.status = "running"
             self._start()

@@ -5,10 +5,10 @@ environment of the interaction experiments (a spring-damper wall: a plane normal
 one frame-0 axis, :class:`Wall`).
 
 Divergence detection (as mujoco_ros2_control checks its state): a step whose
-acceleration, velocity or position is not finite, or whose |qdot| exceeds
-:data:`DIVERGENCE_VELOCITY_FACTOR` times the URDF velocity limit of that joint (rad/s
-for a revolute joint, m/s for a prismatic one), raises :class:`DivergenceError` and
-leaves the state as it was: a diverged state is never committed, so never published.
+acceleration or velocity is not finite (nor then the position), or whose |qdot|
+exceeds :data:`DIVERGENCE_VELOCITY_FACTOR` times the URDF velocity limit of that joint
+(rad/s for a revolute joint, m/s for a prismatic one), raises :class:`DivergenceError`
+and leaves the state as it was: a diverged state is never committed, so never published.
 
 Plain numpy + Pinocchio (through :class:`~rpp_sim.model.ArmModel`): the ROS node
 in :mod:`rpp_sim.sim_node` only converts messages and calls :meth:`Simulation.step`.
@@ -36,7 +36,7 @@ DIVERGENCE_VELOCITY_FACTOR = 10.0
 
 class DivergenceError(RuntimeError):
     """A step would have produced a non-finite or runaway state; the state was left as
-    it was. ``joint``, ``quantity`` (``qddot``, ``qdot``, ``q``, ``tau``), ``value`` and
+    it was. ``joint``, ``quantity`` (``qddot`` or ``qdot``), ``value`` and
     ``t`` (s, the sim time of the state the step started from) say where."""
 
     def __init__(self, message: str, *, joint: str, quantity: str, value: float, t: float) -> None:
@@ -333,24 +333,26 @@ class Simulation:
             tau = tau + np.asarray(d.amplitude) * self._rng.standard_normal(self.model.nq)
         return tau
 
-    def _diverged(self, quantity: str, values: Array, unit: str = "") -> None:
-        """Raise DivergenceError for the first joint whose ``values`` entry is not finite
-        or (qdot) beyond the bound; nothing if all are fine."""
-        bad = ~np.isfinite(values)
-        if quantity == "qdot":
-            bad |= np.abs(values) > self.velocity_bound
-        if not bad.any():
-            return
+    def _divergence(self, qddot: Array, qdot: Array) -> DivergenceError:
+        """The DivergenceError of a step whose acceleration ``qddot`` gave ``qdot``: the
+        first joint whose acceleration is not finite, else whose velocity is not finite or
+        beyond the bound."""
+        for quantity, values in (("qddot", qddot), ("qdot", qdot)):
+            bad = ~np.isfinite(values)
+            if quantity == "qdot":
+                bad |= np.abs(values) > self.velocity_bound
+            if bad.any():
+                break
         i = int(np.flatnonzero(bad)[0])
         name, value, t = self.model.joint_names[i], float(values[i]), self.t
-        unit = unit or _joint_unit(self.model, i, {"qddot": "/s^2", "qdot": "/s"}.get(quantity, ""))
+        unit = _joint_unit(self.model, i, "/s^2" if quantity == "qddot" else "/s")
         if np.isfinite(value):
             what = (f"|{quantity}| of {name} = {abs(value):.4g} {unit} is beyond the divergence bound "
                     f"{self.velocity_bound[i]:g} {unit} ({DIVERGENCE_VELOCITY_FACTOR:g} x its URDF velocity limit)")
         else:
             what = f"{quantity} of {name} is not finite ({value})"
-        raise DivergenceError(f"the simulation diverged in the step from t = {t:.6g} s: {what}; the state "
-                              f"was not advanced", joint=name, quantity=quantity, value=value, t=t)
+        return DivergenceError(f"the simulation diverged: {what}, in the step from t = {t:.6g} s (the state was "
+                               "not advanced)", joint=name, quantity=quantity, value=value, t=t)
 
     def step(self, tau_command: Array) -> Array:
         """Advance one dt under ``tau_command`` (held constant over the step); return the
@@ -359,23 +361,22 @@ class Simulation:
         tau_command = np.asarray(tau_command, dtype=float)
         if tau_command.shape != (self.model.nq,) or not np.isfinite(tau_command).all():
             raise ValueError(f"torque command must be {self.model.nq} finite numbers, got {tau_command!r}")
-        rng_state = self._rng.bit_generator.state
+        noise = self.config.disturbance.kind == "noise"
+        rng_state = self._rng.bit_generator.state if noise else None
         tau_in = self._input_torque(tau_command)
         tau = np.clip(tau_in, -self._tau_max, self._tau_max)
-        try:
-            self._diverged("tau", tau, "N m or N")
-            dt = self.config.dt
-            h_e = self._step_contact_force(tau)
-            tau_ext = -self._end_effector()[1].T @ h_e if h_e.any() else None
-            qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
-            self._diverged("qddot", qddot)
-            qdot = self.qdot + dt * qddot
-            self._diverged("qdot", qdot)
-            q = self.q + dt * qdot
-            self._diverged("q", q)
-        except DivergenceError:
-            self._rng.bit_generator.state = rng_state     # as if the step had not been tried
-            raise
+        dt = self.config.dt
+        h_e = self._step_contact_force(tau)
+        tau_ext = -self._end_effector()[1].T @ h_e if h_e.any() else None
+        qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
+        qdot = self.qdot + dt * qddot
+        # One comparison catches all: NaN compares False, inf and runaways exceed the bound
+        # (q stays finite with a finite qdot).
+        if not (np.abs(qdot) <= self.velocity_bound).all():
+            if rng_state is not None:
+                self._rng.bit_generator.state = rng_state     # as if the step had not been tried
+            raise self._divergence(qddot, qdot)
+        q = self.q + dt * qdot
         # Joint limits as inelastic stops: clamp and cancel the velocity into the stop.
         low, high = q < self.model.q_min, q > self.model.q_max
         if low.any() or high.any():

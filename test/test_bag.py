@@ -295,9 +295,15 @@ def check_bag(
     channels = {r.id: r for _, _, r in summary_section if isinstance(r, Channel)}
     _check_channels(channels, schemas, expected)
     stats = next(r for _, _, r in summary_section if isinstance(r, Statistics))
-    assert [m.name for _, _, m in metadata_records] == ["rosbag2"], "item 24"
-    assert set(metadata_records[0][2].metadata) == {"serialized_metadata"}, "item 24"
-    check_rosbag2_metadata(metadata_records[0][2].metadata["serialized_metadata"], path, channels, stats)
+    # Item 24: one rosbag2 record; any others are the run's metadata (rpp.scenario,
+    # rpp.parameters./<node>: see rpp_msgs_py.bag), string to string like every Metadata.
+    names = [m.name for _, _, m in metadata_records]
+    assert names.count("rosbag2") == 1, "item 24"
+    assert all(n == "rosbag2" or re.fullmatch(r"rpp\.(scenario|parameters\./\S+)", n) for n in names), names
+    assert all(isinstance(k, str) and isinstance(v, str) for _, _, m in metadata_records for k, v in m.metadata.items())
+    (rosbag2,) = [m for _, _, m in metadata_records if m.name == "rosbag2"]
+    assert set(rosbag2.metadata) == {"serialized_metadata"}, "item 24"
+    check_rosbag2_metadata(rosbag2.metadata["serialized_metadata"], path, channels, stats)
     _check_readers(path, stats, channels, contents)
     return contents
 
@@ -426,6 +432,9 @@ def same_value(ros_message: Any, other: Any) -> bool:
             same_value(getattr(ros_message, name), getattr(other, name))
             for name in ros_message.get_fields_and_field_types()
         )
+    if isinstance(ros_message, bytes):        # a ROS `byte` field (e.g. DiagnosticStatus.level): rclpy
+        other_bytes = other if isinstance(other, (bytes, bytearray, list)) else [other]   # gives b'\x00', others 0
+        return list(ros_message) == list(other_bytes)
     if isinstance(ros_message, (list, tuple)) or hasattr(ros_message, "tolist"):
         items = list(ros_message)
         return len(items) == len(other) and all(same_value(a, b) for a, b in zip(items, other))

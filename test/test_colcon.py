@@ -33,7 +33,7 @@ from rpp_msgs_py.dds import PROFILES_VARIABLE, DomainLease, configure_middleware
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGE = "rpp_control"
-EXECUTABLES = ("rpp_sim", "rpp_controller", "rpp_admittance", "rpp_recorder", "rpp")
+EXECUTABLES = ("rpp_sim", "rpp_controller", "rpp_admittance", "rpp_recorder", "rpp_replay", "rpp")
 #: H_e^0 translation at q = (0.1, -0.1, 0.1) (theta1 rad, d2 m, d3 m), report HW1.
 Q_MODEL = (0.1, -0.1, 0.1)
 P_0E_EXPECTED = np.array([0.646753, 0.0648917, 0.36])
@@ -216,8 +216,8 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
     """``rpp_sim`` (``-p duration``, ``-p exit_on_done:=true``), ``rpp_controller`` and
     ``rpp_recorder``, started from ``lib/rpp_control`` in a leased localhost-only domain:
     the simulator reports "done" after duration/dt steps with no dropped command and exits
-    0, and the recorder's bag holds every state. The nodes find their installed Fast DDS
-    profile themselves (the variable is not passed)."""
+    0, and the recorder's bag holds every state (duration/dt + 1). The nodes find their
+    installed Fast DDS profile themselves (the variable is not passed)."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
@@ -277,7 +277,8 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
     assert final["dropped_commands"] == 0
     assert recorder_code == 0
     from rpp_msgs_py.bag import read_bag
-    assert len(read_bag(bag)[topics.JOINT_STATES]) == expected_steps   # the installed recorder missed nothing
+    # every state, t = 0 ... duration (N steps, N + 1 states): the installed recorder missed nothing
+    assert len(read_bag(bag)[topics.JOINT_STATES]) == expected_steps + 1
     assert f"run done after {expected_steps} steps" in sim_log
     assert sim_code == 0, sim_log[-3000:]
     assert controller_code == 0, controller_log[-3000:]

@@ -39,7 +39,7 @@ def run(rpp_harness, _run_cache):
         if key not in _run_cache:
             result = rpp_harness.run(Scenario.load(name).with_overrides(list(overrides)))
             assert result.status["status"] == "done", result.status
-            assert len(result.q) == result.steps           # every step recorded
+            assert len(result.q) == result.steps + 1       # every state recorded, t = 0 ... duration
             _run_cache[key] = result
         return _run_cache[key]
     return get

@@ -35,7 +35,7 @@ def test_exp9_operational_pd_reaches_x_d_on_every_axis(rpp_harness):
     assert result.status["status"] == "done" and result.steps == 4000
     assert np.abs(_x(result.q[-1])[0] - X_D9).max() < 1e-4
     assert np.abs(result.error[-1]).max() < 1e-4                  # the published error is frame-0 x_d - x
-    assert result.signals["controller_error"]["t"].size == 400
+    assert result.signals["controller_error"]["t"].size == 401          # 100 Hz, t = 0 ... 4 s
 
 
 def _rest_without_gravity(kp: np.ndarray) -> np.ndarray:
@@ -115,11 +115,11 @@ LINK_TRUE = np.array([0.1, 0.2, 1.962])
 def test_exp12_adaptive_link_tracks_every_reference(rpp_harness, name):
     result = rpp_harness.run(Scenario.load(name))
     assert result.status["status"] == "done" and result.steps == 6000
-    assert result.q.shape == (6000, 1)                              # the link: one joint, named q
+    assert result.q.shape == (6001, 1)                              # the link: one joint, named q; t = 0 ... 6 s
     t_err = result.signals["controller_error"]["t"]
     assert np.abs(result.error[t_err >= 3.0]).max() < 1e-2          # rad, after 3 s
     estimate = result.signals["controller_state"]
-    assert estimate["position"].shape == (600, 3)                    # pi_hat in the bag at 100 Hz
+    assert estimate["position"].shape == (601, 3)                    # pi_hat in the bag at 100 Hz, t = 0 ... 6 s
     assert np.allclose(estimate["position"][0], 0.0)                 # from the zero initial estimate
     if name == "exp12a_adaptive_link_cubic":                         # persistently exciting: pi_hat -> pi
         assert np.all(np.abs(estimate["position"][-1] / LINK_TRUE - 1) < 0.05), estimate["position"][-1]

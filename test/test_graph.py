@@ -21,7 +21,7 @@ def test_exp1_pd_gravity_reaches_the_step(rpp_harness):
     result = rpp_harness.run(Scenario.load("exp1_joint_pd_step"))
     assert result.status["status"] == "done"
     assert result.steps == 4000
-    assert len(result.q) == result.steps          # one /joint_states message per step, none dropped
+    assert len(result.q) == result.steps + 1      # one /joint_states message per state, t = 0 ... 4 s, none dropped
     assert np.all(np.abs(result.q[-1] - Q_D) < 1e-3)
     assert np.all(np.abs(result.error[-1]) < 1e-3)
 
@@ -77,7 +77,7 @@ def test_live_switch_is_bumpless_and_uses_the_new_law(rpp_harness):
         assert live.get_parameters("rpp_controller", "controller", "reference.q_final") == ["joint_pd", target_b]
         result = live.finish()
     cmd, js = result.signals["effort_command"], result.signals["joint_states"]
-    assert len(cmd["t"]) == len(js["t"]) == 3000
+    assert len(cmd["t"]) == len(js["t"]) == 3001          # 3000 steps: t = 0 ... 3 s, each state answered
     values = {s.name: s.default for s in parameter_specs()}
     values.update(scenario.node_parameters("rpp_controller"))
     model = RppModel()
@@ -90,13 +90,13 @@ def test_live_switch_is_bumpless_and_uses_the_new_law(rpp_harness):
                 if np.allclose(cmd["effort"][k], _law_torque(law, {**values, "controller": law,
                                "reference.q_final": target}, model, *state), rtol=0, atol=1e-9)}
 
-    matching = [phases_matching(k) for k in range(3000)]
+    matching = [phases_matching(k) for k in range(3001)]
     s2 = next(k for k, m in enumerate(matching) if m == {2})   # new target under inverse dynamics
     s3 = next(k for k, m in enumerate(matching) if m == {3})   # back to PD, mid-transient
     # Each change lands after the sim time it was sent at, within the service round trip
     # (how many steps that is depends on how fast the loop runs).
     assert 2200 <= s2 < 2500 <= s3 < 2900
-    expected = [0] * 2000 + [1] * (s2 - 2000) + [2] * (s3 - s2) + [3] * (3000 - s3)
+    expected = [0] * 2000 + [1] * (s2 - 2000) + [2] * (s3 - s2) + [3] * (3001 - s3)
     assert all(e in m for e, m in zip(expected, matching))
     # At rest both laws command g(q): the switch to inverse dynamics leaves no step in the torque.
     assert np.abs(np.diff(cmd["effort"][1990:2100], axis=0)).max() < 1e-6
@@ -146,7 +146,7 @@ def test_each_node_as_its_own_process(rpp_harness):
     result = rpp_harness.run(Scenario.load("exp1_joint_pd_step"), duration=1.0, processes=True)
     assert result.status["status"] == "done" and result.steps == 1000
     counts = {t: len(v) for t, v in read_bag(result.bag).items()}
-    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == 1000
+    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == 1001     # the end state too, answered
     assert counts[topics.ROBOT_DESCRIPTION] == 1
     # same physics as in one process
     in_process = rpp_harness.run(Scenario.load("exp1_joint_pd_step"), duration=1.0)
@@ -181,7 +181,7 @@ def test_a_law_that_needs_h_e_gets_the_wrench_of_the_same_step(rpp_harness, monk
         "rpp_sim.wall.stiffness=200.0"])
     result = rpp_harness.run(scenario, duration=1.0)
     wrench, seen = result.signals["contact_wrench"], result.signals["controller_error"]
-    assert np.array_equal(wrench["t"], seen["t"]) and len(seen["t"]) == 1000
+    assert np.array_equal(wrench["t"], seen["t"]) and len(seen["t"]) == 1001
     assert np.array_equal(wrench["force"], seen["position"])       # each law call saw its own step's h_e
     # q_d = (0.3, -0.1, 0.1) puts the end effector at x0 = 0.65 * cos(0.3) = 0.621, beyond the wall
     assert wrench["force"][-1, 0] > 1.0 and wrench["force"][0, 0] == 0.0
@@ -211,16 +211,18 @@ def test_a_run_bag_passes_the_mcap_checklist(rpp_harness):
         topics.CLOCK: TopicSpec("rosgraph_msgs/msg/Clock", **stream),
         topics.ROBOT_DESCRIPTION: TopicSpec("std_msgs/msg/String", **latched),
         topics.SIM_STATUS: TopicSpec("std_msgs/msg/String", **latched),
+        topics.DIAGNOSTICS: TopicSpec("diagnostic_msgs/msg/DiagnosticArray", **stream),
         topics.PARAMETER_EVENTS: TopicSpec("rcl_interfaces/msg/ParameterEvent"),
         topics.ROSOUT: TopicSpec("rcl_interfaces/msg/Log"),
     }
     contents = check_bag(result.bag, expected)
     assert contents is not None
     counts = {t: len(v) for t, v in read_bag(result.bag).items()}
-    # every step: the loop's data; at the default 100 Hz of sim time: one message per 10 steps
-    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == counts[topics.CONTACT_WRENCH] == 500
-    assert counts[topics.EE_POSE] == counts[topics.CLOCK] == 50
-    assert counts[topics.CONTROLLER_REFERENCE] == counts[topics.CONTROLLER_ERROR] == 50
+    # every state (500 steps: t = 0 ... 0.5 s): the loop's data; at the default 100 Hz of sim
+    # time: one message per 10 steps, and the end state's
+    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == counts[topics.CONTACT_WRENCH] == 501
+    assert counts[topics.EE_POSE] == counts[topics.CLOCK] == 51
+    assert counts[topics.CONTROLLER_REFERENCE] == counts[topics.CONTROLLER_ERROR] == 51
 
 
 def test_references_from_the_topic(rpp_harness):

@@ -30,7 +30,7 @@ def test_an_admittance_run_is_bit_identical_to_its_repetition_with_the_nodes_as_
         for field in ("position", "velocity", "effort"):
             assert np.array_equal(first.signals[key][field], second.signals[key][field]), (key, field)
     frames_1, frames_2 = first.signals["cartesian_reference"], second.signals["cartesian_reference"]
-    assert len(frames_1["t"]) == 2500                          # one compliant frame per state
+    assert len(frames_1["t"]) == 2501                          # one compliant frame per state, t = 0 ... 2.5 s
     assert np.array_equal(frames_1["x"], frames_2["x"]) and np.array_equal(frames_1["xddot"], frames_2["xddot"])
     # the run is in contact by then, so the outer loop is doing something
     assert first.signals["contact_wrench"]["force"][:, 0].max() > 0.01
@@ -43,7 +43,7 @@ def test_each_command_answers_the_compliant_frame_of_its_own_state(rpp_harness):
     result = rpp_harness.run(Scenario.load(SOFT), duration=1.0)
     frames, used = result.signals["cartesian_reference"], result.signals["controller_reference"]
     by_stamp = {round(t * 1e9): x for t, x in zip(frames["t"], frames["x"])}
-    assert len(used["t"]) == 100
+    assert len(used["t"]) == 101          # 100 Hz, t = 0 ... 1 s
     for t, x in zip(used["t"], used["position"]):
         assert np.array_equal(x, by_stamp[round(t * 1e9)])
 
@@ -55,9 +55,9 @@ def test_a_slower_outer_loop_is_followed_at_its_rate(rpp_harness):
                                                    "rpp_controller.reference.topic_rate=100.0"])
     result = rpp_harness.run(scenario, duration=9.0)
     again = rpp_harness.run(scenario, duration=1.0)
-    assert np.array_equal(result.q[:1000], again.q)
+    assert np.array_equal(result.q[:1001], again.q)          # 1000 steps: 1001 states
     frames = result.signals["cartesian_reference"]
-    assert len(frames["t"]) == 900 and np.allclose(np.diff(frames["t"]), 0.01)
+    assert len(frames["t"]) == 901 and np.allclose(np.diff(frames["t"]), 0.01)     # t = 0 ... 9 s
     k_pt, k_p, k, x_w = 1.0, 1000.0, 5.0, 0.6
     x_d = MODEL.ee_position(np.array([0.0, -0.1, 0.1]))[0]
     k_eff = 1.0 / (1.0 / k_pt + 1.0 / k_p)
@@ -135,7 +135,7 @@ def test_live_switching_between_interaction_and_motion_laws_against_the_wall_is_
             assert res.successful, res.reason
         result = live.finish()
     js, cmd, wrench = result.signals["joint_states"], result.signals["effort_command"], result.signals["contact_wrench"]
-    assert len(js["t"]) == len(cmd["t"]) == len(wrench["t"]) == 4000
+    assert len(js["t"]) == len(cmd["t"]) == len(wrench["t"]) == 4001      # t = 0 ... 4 s
     values = {s.name: s.default for s in parameter_specs()}
     values.update(scenario.node_parameters("rpp_controller"))
     model = controller_model(values)
@@ -182,6 +182,7 @@ def test_in_real_time_a_quiet_reference_topic_is_held_with_a_warning(rpp_harness
     with rpp_harness.start(scenario, duration=4.0, processes=True) as live:    # real time: a process each
         pub = live.probe.create_publisher(MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND,
                                           topics.STREAM_QOS)
+        live.spin_until(lambda: pub.get_subscription_count() >= 2)   # the controller and the recorder
         live.spin_until_sim_time(0.2)
         for _ in range(5):                                   # 20 ms apart, then quiet
             pub.publish(convert.cartesian_reference(0.0, target))

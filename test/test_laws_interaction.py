@@ -354,12 +354,14 @@ def test_force_pi_rest_point_reaches_the_force():
 def test_report_force_gains_need_a_finer_step():
     """The report's exact experiment-17 gains (kd = 200 along x, M_d = 0.1): at dt = 1 ms the
     discrete inner loop's velocity factor 1 - dt K_D / M_d is -1 and the contact spring tips it
-    over (eigenvalue -1.09): a period-2 oscillation that grows into the joint stop (d3 = 0.15,
-    x = 0.70) and never settles. At dt = 0.5 ms (factor 0) the same gains settle on the
-    formula's rest point (within 1e-4 m after ~0.09 s). Both 1 s."""
+    over (eigenvalue -1.09): a period-2 oscillation that grows until the simulator stops it as
+    diverged (|qdot| of d3 beyond its bound). At dt = 0.5 ms (factor 0) the same gains settle on
+    the formula's rest point (within 1e-4 m after ~0.09 s). Both 1 s."""
+    from rpp_sim.simulator import DivergenceError
+
     over = {"f_d": [0.07, 0, 0], "kf": [10, 0, 0]}
-    _, xs, _, _ = _run("force", 2.0, over, 1.0)
-    assert xs[:, 0].max() > 0.69 and np.abs(np.diff(xs[-100:, 0])).max() > 1e-2
+    with pytest.raises(DivergenceError, match="d3"):
+        _run("force", 2.0, over, 1.0)
     t, xs, fs, _ = _run("force", 2.0, over, 1.0, dt=5e-4)
     _assert_rest(t, xs, fs, _force_p_prediction(), X0[1:], 2.0, label="force P, report gains, dt 0.5 ms")
 

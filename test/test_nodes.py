@@ -56,7 +56,7 @@ def test_malformed_commands_never_reach_the_dynamics(ros_context):
     executor.add_node(sim)
     executor.add_node(peer)
     _spin(executor, lambda: sim.finished)
-    assert sim.status == "done" and sim.sim.step_count == 50 and len(states) == 50
+    assert sim.status == "done" and sim.sim.step_count == 50 and len(states) == 51    # + the state at t = 0.05 s
     assert sim.dropped_commands == 4 and "overruns the message" in sim.last_drop_reason
     efforts = np.array([s.effort for s in states])
     assert np.all(np.isfinite(efforts))
@@ -174,9 +174,10 @@ def test_publish_rates_thin_the_side_topics_and_are_checked_against_the_step_rat
         assert live.get_parameters("rpp_sim", "publish_rate.ee_pose") == [20.0]
         result = live.finish()
     counts = {t: len(v) for t, v in read_bag(result.bag).items()}
-    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == 400
-    assert counts[topics.CONTACT_WRENCH] == 100 and counts[topics.EE_POSE] == 8 and counts[topics.CLOCK] == 40
-    assert counts[topics.CONTROLLER_REFERENCE] == counts[topics.CONTROLLER_ERROR] == 400
+    # 400 steps, 401 states (t = 0 ... 0.4 s, each answered): the end state opens one more period of each rate
+    assert counts[topics.JOINT_STATES] == counts[topics.EFFORT_COMMAND] == 401
+    assert counts[topics.CONTACT_WRENCH] == 101 and counts[topics.EE_POSE] == 9 and counts[topics.CLOCK] == 41
+    assert counts[topics.CONTROLLER_REFERENCE] == counts[topics.CONTROLLER_ERROR] == 401
     # the thinned wrench is the first of each 4 ms period: stamps 0, 4, 8 ... ms
     assert np.allclose(np.diff(result.signals["contact_wrench"]["t"]), 0.004)
 
@@ -187,7 +188,7 @@ def test_every_shipped_scenario_loads_and_runs(rpp_harness, name):
     assert scenario.duration > 0 and scenario.description
     result = rpp_harness.run(scenario, duration=0.2)
     steps = round(0.2 / scenario.node_parameters("rpp_sim").get("dt", 1e-3))
-    assert result.status["status"] == "done" and result.steps == steps and len(result.q) == steps
+    assert result.status["status"] == "done" and result.steps == steps and len(result.q) == steps + 1
     assert np.all(np.isfinite(result.command))
 
 

@@ -92,16 +92,17 @@ def test_robot_parameter_spec():
 
 
 def test_per_joint_parameters_default_to_zeros_one_per_joint():
+    """... except torque_limit, whose empty default is the URDF's effort limits."""
     specs = {s.name: s for s in parameter_specs()}
     for name in PER_JOINT:
         assert specs[name].length is None and specs[name].default == []
         assert "empty" in specs[name].descriptor().description
         assert specs[name].coerce([0.1]) == [0.1] and specs[name].coerce([1, 2, 3]) == [1.0, 2.0, 3.0]
     rpp = RppModel()
-    assert sim_config(_values(), rpp.nq).validate(rpp) == SimConfig()          # the arm: unchanged, 0.0 x 3
-    link = sim_config(_values({"q0": [Q0]}), LINK.nq).validate(LINK)
-    assert link == SimConfig(q0=(Q0,), qdot0=(0.0,), torque_limit=(0.0,), disturbance=Disturbance(amplitude=(0.0,)))
-    assert link == SimConfig.at_rest(1, q0=(Q0,))
+    assert sim_config(_values(), rpp).validate(rpp) == SimConfig(torque_limit=(20.0, 20.0, 10.0))   # effort_max
+    link = sim_config(_values({"q0": [Q0]}), LINK).validate(LINK)
+    assert link == SimConfig(q0=(Q0,), qdot0=(0.0,), torque_limit=(10.0,), disturbance=Disturbance(amplitude=(0.0,)))
+    assert link == SimConfig.at_rest(1, q0=(Q0,), torque_limit=(10.0,))
 
 
 @pytest.mark.parametrize("name, value, robot, message", [
@@ -114,7 +115,7 @@ def test_per_joint_parameters_default_to_zeros_one_per_joint():
 def test_per_joint_parameters_of_the_wrong_length_are_rejected(name, value, robot, message):
     model = load_model(robot)
     with pytest.raises(ValueError, match=message):
-        sim_config(_values({name: value}), model.nq).validate(model)
+        sim_config(_values({name: value}), model).validate(model)
 
 
 def test_link1dof_in_lockstep_over_dds(ros_context):
@@ -156,7 +157,8 @@ def test_link1dof_in_lockstep_over_dds(ros_context):
     try:
         _spin(executor, lambda: status and status[-1]["status"] in ("done", "failed") and description, timeout=60.0)
         assert status[-1]["status"] == "done" and status[-1]["steps"] == 1000, status[-1]
-        assert len(states) == 1000 and sim.dropped_commands == 0
+        assert len(states) == 1001 and sim.dropped_commands == 0     # t = 0 ... 1 s: the last is the end state
+        assert convert.time_ns(states[-1].header.stamp) == 1_000_000_000
         for msg in states:
             assert list(msg.name) == ["q"] and len(msg.position) == len(msg.velocity) == len(msg.effort) == 1
         assert abs(states[-1].position[0] - q_d) < 1e-3 and abs(sim.sim.q[0] - q_d) < 1e-3

@@ -2,6 +2,8 @@
 # Same link, gains and initial estimate as exp12a. Tracking converges; the estimate does not: along a
 # single sinusoid qdd_r and sin q are nearly proportional, so I and G are not told apart (no
 # persistent excitation), which is the report's point about the need for a rich reference.
+# The sinusoid starts at q_d = 0 with qdot_d = 12.6 rad/s, from rest: the first 0.5 s are a hard
+# transient (torques of some 300-500 N m, I_hat overshooting and briefly negative) before tracking.
 name: exp12c_adaptive_link_sinusoid
 description: Adaptive control of the 1-DoF link, sinusoid of 1 rad at 2 Hz
 duration: 6.0
@@ -9,6 +11,7 @@ rpp_sim:
   ros__parameters:
     robot: link1dof
     dt: 0.001
+    torque_limit: [0.0]   # the report's experiment runs unsaturated
 rpp_controller:
   ros__parameters:
     robot: link1dof

@@ -10,6 +10,7 @@ duration: 8.0
 rpp_sim:
   ros__parameters:
     dt: 0.0005                           # the report's inner gains (M_d = 0.1, K_D = 200 along x) need it: at 1 ms h K_D / M_d = 2, unstable
+    torque_limit: [0.0, 0.0, 0.0]   # the report's experiment runs unsaturated
     wall.enabled: true
     wall.axis: x
     wall.position: 0.6

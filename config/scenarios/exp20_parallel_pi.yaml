@@ -8,6 +8,7 @@ duration: 12.0
 rpp_sim:
   ros__parameters:
     dt: 0.001
+    torque_limit: [0.0, 0.0, 0.0]   # the report's experiment runs unsaturated
     wall.enabled: true
     wall.axis: x
     wall.position: 0.6

@@ -6,6 +6,7 @@ duration: 4.0
 rpp_sim:
   ros__parameters:
     dt: 0.001
+    torque_limit: [0.0, 0.0, 0.0]   # the report's experiment runs unsaturated
     q0: [0.0, 0.0, 0.0]
 rpp_controller:
   ros__parameters:

@@ -15,6 +15,7 @@ duration: 3.0
 rpp_sim:
   ros__parameters:
     dt: 0.001
+    torque_limit: [0.0, 0.0, 0.0]   # the report's experiment runs unsaturated
     q0: [0.0, -0.1, 0.0]
 rpp_controller:
   ros__parameters:

@@ -7,6 +7,7 @@ duration: 4.0
 rpp_sim:
   ros__parameters:
     dt: 0.001
+    torque_limit: [0.0, 0.0, 0.0]   # the report's experiment runs unsaturated
 rpp_controller:
   ros__parameters:
     controller: operational_pd

@@ -196,7 +196,21 @@ def _integrated(integral: Array, force_error: Array, dt: float, gains: Mapping[s
 
 
 class _ForceLaw(_MassDamperLaw):
-    """The force loop shared by :class:`ForceControl` and :class:`ParallelForcePositionControl`."""
+    """The force loop shared by :class:`ForceControl` and :class:`ParallelForcePositionControl`.
+
+    The force loop's integral is the law's state (:class:`ForceLoopState`), seeded at zero
+    at switch-in and integrated by explicit Euler over dt = max(t - t_last, 0) (0 at
+    switch-in and after a reset: a time going backwards integrates nothing). The torque at
+    a state uses the integral *before* that state's update (accumulated up to the previous
+    state), as the adaptive law does with its estimate; the update then adds dt (f_d - f_e).
+    Anti-windup by conditional clamping: the integral is limited so that
+    |K_I integral| <= integral_limit per axis (with K_I = 0 there is nothing to clamp, and
+    the integral of that axis holds still); the clamp uses the current gains, also on the
+    integral a state is computed with, so a raised K_I never releases more than the limit.
+    The state survives gain changes (f_d, K_F, K_I, ...: nothing re-seeds it); only a
+    switch-in seeds it afresh. ``published_state``: x_F (``x_F.x``, ``x_F.y``, ``x_F.z``),
+    the position the inner loop tracks.
+    """
 
     reseed_on = ()
 
@@ -251,18 +265,7 @@ class ForceControl(_ForceLaw):
     inner gains are the report's; along x they need a step below 1 ms (module docstring,
     "Sampling").
 
-    The force loop's integral is the law's state (:class:`ForceLoopState`), seeded at zero
-    at switch-in and integrated by explicit Euler over dt = max(t - t_last, 0) (0 at
-    switch-in and after a reset: a time going backwards integrates nothing). The torque at
-    a state uses the integral *before* that state's update (accumulated up to the previous
-    state), as the adaptive law does with its estimate; the update then adds dt (f_d - f_e).
-    Anti-windup by conditional clamping: the integral is limited so that
-    |K_I integral| <= integral_limit per axis (with K_I = 0 there is nothing to clamp, and
-    the integral of that axis holds still); the clamp uses the current gains, also on the
-    integral a state is computed with, so a raised K_I never releases more than the limit.
-    The state survives gain changes (f_d, K_F, K_I, ...: nothing re-seeds it); only a
-    switch-in seeds it afresh. ``published_state``: x_F (``x_F.x``, ``x_F.y``, ``x_F.z``),
-    the position the inner loop tracks.
+    The force loop (integral, anti-windup, published x_F): :class:`_ForceLaw`.
     """
 
     name = "force"
@@ -298,18 +301,7 @@ class ParallelForcePositionControl(_ForceLaw):
     constrained direction); free axes (no contact, f_d = 0) at x_d. Published error:
     x_d - x and xdot_d - xdot.
 
-    The force loop's integral is the law's state (:class:`ForceLoopState`), seeded at zero
-    at switch-in and integrated by explicit Euler over dt = max(t - t_last, 0) (0 at
-    switch-in and after a reset: a time going backwards integrates nothing). The torque at
-    a state uses the integral *before* that state's update (accumulated up to the previous
-    state), as the adaptive law does with its estimate; the update then adds dt (f_d - f_e).
-    Anti-windup by conditional clamping: the integral is limited so that
-    |K_I integral| <= integral_limit per axis (with K_I = 0 there is nothing to clamp, and
-    the integral of that axis holds still); the clamp uses the current gains, also on the
-    integral a state is computed with, so a raised K_I never releases more than the limit.
-    The state survives gain changes (f_d, K_F, K_I, ...: nothing re-seeds it); only a
-    switch-in seeds it afresh. ``published_state``: x_F (``x_F.x``, ``x_F.y``, ``x_F.z``),
-    the position the inner loop tracks.
+    The force loop (integral, anti-windup, published x_F): :class:`_ForceLaw`.
     """
 
     name = "parallel"

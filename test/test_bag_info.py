@@ -1,0 +1,257 @@
+"""Bags that know what ran, and ``rpp bag info`` / ``rpp bag recover``.
+
+- A harness run's bag carries the scenario (``rpp.scenario``) and every node's start-up
+  parameters (``rpp.parameters./<node>``) as MCAP Metadata records, read back with the plain
+  ``mcap`` reader and with :func:`rpp_msgs_py.bag.read_run_metadata`; the bag still passes
+  :func:`test_bag.check_bag` (items 1-25, the metadata index item by item).
+- Recovery keeps the metadata records; an empty bag keeps them too.
+- ``rpp bag info`` (:func:`rpp_msgs_py.bag_info.main`) prints what ``ros2 bag info`` prints,
+  with counts checked against an independent count of the bag's messages, plus QoS, the
+  scenario and the controller (with its live switches); a truncated copy gives one error line
+  and exit code 1, and ``rpp bag recover`` (:func:`~rpp_msgs_py.bag_info.recover_main`) repairs it.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import JointState
+
+from rpp_control.harness import Harness
+from rpp_control.scenario import Scenario
+from rpp_msgs_py.bag import BagWriter, read_run_metadata, recover
+from rpp_msgs_py.bag_info import main as info_main
+from rpp_msgs_py.bag_info import recover_main
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_bag import PROFILE, T0_NS, TopicSpec, check_bag, joint_state  # noqa: E402
+
+RUN_S = 0.3
+LATCHED = {"/robot_description", "/rpp/contact_wrench", "/rpp/sim/status", "/rosout"}
+TYPES = {
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/rpp/effort_command": "sensor_msgs/msg/JointState",
+    "/rpp/contact_wrench": "geometry_msgs/msg/WrenchStamped",
+    "/rpp/ee_pose": "geometry_msgs/msg/PoseStamped",
+    "/clock": "rosgraph_msgs/msg/Clock",
+    "/robot_description": "std_msgs/msg/String",
+    "/rpp/controller/reference": "sensor_msgs/msg/JointState",
+    "/rpp/controller/error": "sensor_msgs/msg/JointState",
+    "/rpp/controller/state": "sensor_msgs/msg/JointState",
+    "/rpp/sim/status": "std_msgs/msg/String",
+    "/parameter_events": "rcl_interfaces/msg/ParameterEvent",
+    "/rosout": "rcl_interfaces/msg/Log",
+}
+
+
+def expected_topics(path: Path) -> dict[str, TopicSpec]:
+    """check_bag's expectation: the topics above with their type and QoS, all present; a
+    topic the stack may have gained since is checked for format only."""
+    with open(path, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    found = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert set(TYPES) <= set(found), sorted(set(TYPES) - set(found))
+    return {topic: TopicSpec(TYPES[topic], "reliable", "transient_local" if topic in LATCHED else "volatile")
+            if topic in TYPES else TopicSpec(type_name) for topic, type_name in found.items()}
+
+
+@pytest.fixture(scope="module")
+def exp1_bag(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """A 0.3 s run of exp1 (what ``rpp_harness.run(Scenario.load("exp1_joint_pd_step"),
+    duration=0.3)`` gives), shared by the tests of this module."""
+    with Harness(workdir=tmp_path_factory.mktemp("exp1")) as harness:
+        yield harness.run(Scenario.load("exp1_joint_pd_step"), duration=RUN_S).bag
+
+
+def independent_counts(path: Path) -> tuple[dict[str, int], int, int]:
+    """Messages per topic, min and max log time, by iterating every message."""
+    counts: dict[str, int] = {}
+    times = []
+    with open(path, "rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            times.append(message.log_time)
+    return counts, min(times), max(times)
+
+
+# --------------------------------------------------------------------------- metadata
+
+
+def test_run_bag_carries_the_scenario_and_every_nodes_parameters(exp1_bag: Path) -> None:
+    with open(exp1_bag, "rb") as stream:
+        reader = make_reader(stream)
+        records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        indexed = [index.name for index in reader.get_summary().metadata_indexes]
+    assert sorted(indexed) == sorted(records), "a MetadataIndex per record"
+    for name in ("rosbag2", "rpp.scenario", "rpp.parameters./rpp_controller", "rpp.parameters./rpp_sim",
+                 "rpp.parameters./rpp_recorder"):
+        assert name in records, f"{name} missing from {sorted(records)}"
+
+    # The plain reader: JSON values per parameter, YAML/JSON text for the scenario.
+    controller = {k: json.loads(v) for k, v in records["rpp.parameters./rpp_controller"].items() if k[0] != "~"}
+    assert controller["controller"] == "joint_pd"
+    assert controller["joint_pd.kp"] == [400.0, 380.0, 250.0]
+    assert controller["joint_pd.kd"] == [30.0, 40.0, 15.0]
+    assert controller["reference.q_final"] == [0.3, -0.1, 0.1]
+    assert controller["state_publish_rate"] == 100.0, "defaults are recorded too"
+    sim = {k: json.loads(v) for k, v in records["rpp.parameters./rpp_sim"].items() if k[0] != "~"}
+    assert sim["dt"] == 0.001 and sim["duration"] == RUN_S and sim["q0"] == [0.0, 0.0, 0.0]
+    scenario = yaml.safe_load(records["rpp.scenario"]["scenario"])
+    assert scenario["name"] == "exp1_joint_pd_step" and scenario["duration"] == RUN_S
+    assert scenario["rpp_controller"]["ros__parameters"]["joint_pd.kp"] == [400.0, 380.0, 250.0]
+    assert Scenario.from_mapping(scenario).parameters == Scenario.load("exp1_joint_pd_step").parameters
+
+    run = read_run_metadata(exp1_bag)
+    assert run["scenario"] == scenario
+    assert run["parameters"]["/rpp_controller"] == controller
+    assert run["parameters"]["/rpp_sim"]["dt"] == 0.001
+    times = run["parameter_times"]["/rpp_controller"]
+    assert 0 < times["requested_ns"] <= times["received_ns"]
+    assert run["parameters"]["/rpp_recorder"]["output"] == str(exp1_bag)
+
+    check_bag(exp1_bag, expected_topics(exp1_bag))   # items 1-25 still hold, metadata index item by item
+
+
+def _write_with_metadata(path: Path, n: int) -> None:
+    with BagWriter(path, chunk_size=4 * 1024) as bag:
+        bag.add_metadata("rpp.scenario", {"scenario": json.dumps({"name": "unit", "duration": 1.0})})
+        bag.add_topic("/joint_states", "sensor_msgs/msg/JointState", offered_qos=[PROFILE])
+        bag.add_metadata("rpp.parameters./rpp_controller", {"joint_pd.kp": "[400.0, 380.0, 250.0]"})
+        for i in range(n):
+            t = T0_NS + (i + 1) * 1_000_000
+            bag.write("/joint_states", serialize_message(joint_state(i)), log_time_ns=t, publish_time_ns=t - 1)
+
+
+def test_metadata_survives_recovery_and_empty_bags(tmp_path: Path) -> None:
+    spec = {"/joint_states": TopicSpec("sensor_msgs/msg/JointState", "reliable", "volatile")}
+    complete = tmp_path / "complete.mcap"
+    _write_with_metadata(complete, 500)
+    expected = {"scenario": {"name": "unit", "duration": 1.0},
+                "parameters": {"/rpp_controller": {"joint_pd.kp": [400.0, 380.0, 250.0]}},
+                "parameter_times": {"/rpp_controller": {}}}
+    assert read_run_metadata(complete) == expected
+    check_bag(complete, spec)
+    blob = complete.read_bytes()
+    cut, repaired = tmp_path / "cut.mcap", tmp_path / "repaired.mcap"
+    cut.write_bytes(blob[: len(blob) * 2 // 3])
+    counts = recover(cut, repaired)
+    assert 0 < counts["/joint_states"] < 500
+    assert read_run_metadata(repaired) == expected
+    check_bag(repaired, spec)
+    empty = tmp_path / "empty.mcap"
+    _write_with_metadata(empty, 0)
+    assert read_run_metadata(empty) == expected
+    check_bag(empty, spec)
+    with pytest.raises(ValueError):
+        BagWriter(tmp_path / "x.mcap").add_metadata("rosbag2", {})
+
+
+# --------------------------------------------------------------------------- rpp bag info
+
+
+def test_info_prints_what_ros2_bag_info_prints_plus_qos_scenario_and_controller(
+    exp1_bag: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert info_main([str(exp1_bag)]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    counts, start, end = independent_counts(exp1_bag)
+    assert counts["/joint_states"] >= RUN_S * 1000 - 1, counts
+    assert counts["/joint_states"] == counts["/rpp/effort_command"] == counts["/rpp/contact_wrench"]
+
+    def field(label: str) -> str:
+        (line,) = [line for line in lines if line.startswith(label)]
+        return line[19:]
+
+    assert field("Files:") == exp1_bag.name
+    assert field("Storage id:") == "mcap" and field("ROS Distro:") == "jazzy"
+    assert field("Messages:") == str(sum(counts.values()))
+    sec, nsec = divmod(end - start, 1_000_000_000)
+    assert field("Duration:") == f"{sec}.{nsec:09d}s"
+    assert field("Start:").endswith(f"({start // 1_000_000_000}.{start % 1_000_000_000:09d})")
+    assert field("End:").endswith(f"({end // 1_000_000_000}.{end % 1_000_000_000:09d})")
+    topic_lines = [line[19:] for line in lines[lines.index(next(l for l in lines if l.startswith("Topic information:"))):]
+                   if line[19:].startswith("Topic: ") and "Serialization Format" in line]
+    assert [line.split(" | ")[0][7:] for line in topic_lines] == sorted(expected_topics(exp1_bag)), \
+        "one line per topic, by name"
+    for topic, type_name in TYPES.items():
+        assert f"Topic: {topic} | Type: {type_name} | Count: {counts.get(topic, 0)} | Serialization Format: cdr" \
+            in topic_lines
+    qos = {line[19:].split(" | ")[0][7:]: line for line in lines if "Reliability:" in line}
+    assert set(qos) == set(expected_topics(exp1_bag))
+    for topic in TYPES:
+        durability = "transient_local" if topic in LATCHED else "volatile"
+        assert f"Reliability: reliable | Durability: {durability}" in qos[topic]
+    assert "Lifespan: 10 s" in qos["/rosout"]
+    assert field("Scenario:").startswith(f"exp1_joint_pd_step ({RUN_S:g} s): Joint-space PD")
+    controller = field("Controller:")
+    assert controller.startswith("joint_pd at start-up") and "kp [400.0, 380.0, 250.0]" in controller
+    assert "/rpp_controller (" in out and "/rpp_sim (" in out
+
+    assert info_main([str(exp1_bag), "--verbose", "--sort", "count"]) == 0
+    verbose = capsys.readouterr().out
+    assert "Size Contribution: " in verbose
+    first = [line for line in verbose.splitlines() if line.startswith("Topic information:")][0]
+    fewest = min(expected_topics(exp1_bag), key=lambda t: (counts.get(t, 0), t))   # ascending, as rosbag2 does
+    assert first[19:].startswith(f"Topic: {fewest} |")
+
+
+def test_info_shows_controller_switches_from_parameter_events(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    with Harness(workdir=tmp_path) as harness:
+        with harness.start(Scenario.load("exp1_joint_pd_step"), duration=0.4) as live:
+            live.spin_until_sim_time(0.1)
+            assert live.set_parameters("rpp_controller", **{"joint_pd.kp": [600.0, 380.0, 250.0]})[0].successful
+            live.spin_until_sim_time(0.2)
+            assert live.set_parameters("rpp_controller", controller="inverse_dynamics")[0].successful
+            bag = live.finish().bag
+    assert info_main([str(bag)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    start = lines.index(next(line for line in lines if line.startswith("Controller:")))
+    controller = [line[19:] for line in lines[start:start + 3]]
+    assert controller[0].startswith("joint_pd at start-up")
+    assert "joint_pd.kp = [600.0, 380.0, 250.0] (from sim t = " in controller[1]
+    assert "switched to inverse_dynamics (from sim t = " in controller[2]
+    t_gain = float(controller[1].split("sim t = ")[1].split(" s")[0])
+    t_switch = float(controller[2].split("sim t = ")[1].split(" s")[0])
+    assert 0.1 <= t_gain < t_switch <= 0.4
+
+
+def test_truncated_or_foreign_file_is_one_error_line_and_recover_repairs_it(
+    exp1_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cut = tmp_path / "cut.mcap"
+    blob = exp1_bag.read_bytes()
+    cut.write_bytes(blob[: len(blob) // 2])
+    assert info_main([str(cut)]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    (line,) = captured.err.splitlines()
+    assert line.startswith(f"error: {cut} is truncated") and f"rpp bag recover {cut} " in line
+
+    repaired = tmp_path / "repaired.mcap"
+    assert recover_main([str(cut), str(repaired)]) == 0
+    assert capsys.readouterr().out.startswith("recovered ")
+    assert info_main([str(repaired)]) == 0
+    out = capsys.readouterr().out
+    assert "Storage id:        mcap" in out and "Scenario:          exp1_joint_pd_step" in out
+
+    foreign = tmp_path / "notes.mcap"
+    foreign.write_text("not a bag\n")
+    assert info_main([str(foreign)]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line == f"error: {foreign} is not an MCAP file (it does not start with the MCAP magic)"
+    assert info_main([str(tmp_path / "missing.mcap")]) == 1
+    assert capsys.readouterr().err.strip() == f"error: {tmp_path / 'missing.mcap'}: no such file"
+    assert recover_main([str(foreign), str(tmp_path / "out.mcap")]) == 1
+    assert len(capsys.readouterr().err.splitlines()) == 1
+    shutil.copy(exp1_bag, tmp_path / "same.mcap")
+    assert recover_main([str(tmp_path / "same.mcap"), str(tmp_path / "same.mcap")]) == 1

@@ -1,0 +1,41 @@
+"""``rpp run`` shows its progress on a terminal for runs longer than a few seconds and stays
+quiet when its output is not a terminal (a pipe, a CI log)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from rpp_control.cli import PROGRESS_MIN_S, _Progress
+from rpp_msgs_py.dds import DomainLease, localhost_env
+
+RPP = Path(sys.executable).with_name("rpp")
+
+
+def test_the_progress_line_shows_sim_time_share_and_real_time_factor(capsys):
+    progress = _Progress(8.0)
+    progress({"status": "waiting", "t": 0.0})                        # nothing before the run
+    progress({"status": "running", "t": 2.0, "real_time_factor": 1.5})
+    progress.close()
+    out = capsys.readouterr().out
+    assert "t =   2.000 s of 8 s ( 25 %), real-time factor 1.50" in out and out.count("\r") == 3     # the line, then cleared
+
+
+def _run(tmp_path: Path, on_a_terminal: bool) -> str:
+    with DomainLease() as domain:
+        command = [str(RPP), "run", "exp1_joint_pd_step", "--duration", str(PROGRESS_MIN_S + 1.0), "--in-process",
+                   "--bag", str(tmp_path / ("tty.mcap" if on_a_terminal else "pipe.mcap"))]
+        if on_a_terminal:          # script(1) gives the command a pseudo-terminal
+            command = ["script", "-qec", " ".join(command), os.devnull]
+        env = {**localhost_env(domain), "ROS_DOMAIN_ID": str(domain)}
+        done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done.stdout
+
+
+def test_rpp_run_shows_progress_on_a_terminal_only(tmp_path):
+    progress = f"s of {PROGRESS_MIN_S + 1.0:g} s ("
+    assert progress not in _run(tmp_path, on_a_terminal=False)
+    assert progress in _run(tmp_path, on_a_terminal=True)
