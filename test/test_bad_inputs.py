@@ -20,14 +20,11 @@ parameter service, is refused with a message naming the parameter, the old value
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import rclpy
 from rcl_interfaces.srv import SetParameters, SetParametersAtomically
@@ -45,7 +42,7 @@ from rpp_control.harness import check_run
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics
 from rpp_msgs_py.dds import DomainLease, localhost_env
-from rpp_msgs_py.params import ParameterError, ParameterTable, ParamSpec, PendingChange, is_pending
+from rpp_msgs_py.params import ParameterTable, ParamSpec, PendingChange, is_pending
 from rpp_msgs_py.recorder_node import RecorderNode
 from rpp_sim.sim_node import SimNode
 from rpp_sim.sim_node import parameter_specs as sim_specs

@@ -23,7 +23,6 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from rclpy.serialization import serialize_message
-from sensor_msgs.msg import JointState
 
 from rpp_control.harness import Harness
 from rpp_control.scenario import Scenario

@@ -9,7 +9,7 @@ import pytest
 from scipy.optimize import fsolve
 
 from rpp_control.controller_node import controller_config, controller_model, parameter_specs
-from rpp_control.laws import LAWS, RobotState
+from rpp_control.laws import RobotState
 from rpp_control.scenario import Scenario
 from rpp_control.trajectory import in_space, make_reference
 from rpp_sim.model import Link1DofModel, RppModel
