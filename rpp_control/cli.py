@@ -150,12 +150,33 @@ class _Progress:
             print("\r" + " " * 72 + "\r", end="", flush=True)
 
 
+def _scenario_of_bag(path: Path) -> "Scenario":
+    """The scenario a bag records (its ``rpp.scenario`` metadata), to run it again."""
+    from rpp_msgs_py.bag import BagError, read_run_metadata
+
+    from .scenario import Scenario
+
+    try:
+        recorded = read_run_metadata(path)["scenario"]
+    except (BagError, OSError) as exc:
+        raise ValueError(f"--from-bag {path}: {exc}") from exc
+    if recorded is None:
+        raise ValueError(f"--from-bag {path}: the bag records no scenario (it was not written by rpp run or the "
+                         "harness)")
+    return Scenario.from_mapping(dict(recorded), source=f"the scenario recorded in {path}")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .harness import Harness, RunError, check_run
     from .scenario import Scenario
 
-    scenario = Scenario.load(args.scenario).with_overrides(args.set or [])
+    if args.from_bag and args.scenario:
+        raise ValueError("give a scenario or --from-bag, not both")
+    base = _scenario_of_bag(Path(args.from_bag)) if args.from_bag else Scenario.load(args.scenario)
+    scenario = base.with_overrides(args.set or [])
     bag = Path(args.bag) if args.bag else Path("runs") / f"{scenario.name}.mcap"
+    if args.from_bag and bag.resolve() == Path(args.from_bag).resolve():
+        raise ValueError(f"--from-bag {args.from_bag}: the new run would write over it; give --bag")
     # Everything is checked before anything is written or started.
     scenario, duration = check_run(scenario, args.duration, bag)
     domain_id = _domain_id(args)
@@ -232,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--bag", default=None, help="MCAP file to write (default: runs/<scenario>.mcap)")
     run.add_argument("--set", action="append", metavar="NODE.PARAM=VALUE", help="override a parameter (repeatable)")
     run.add_argument("--in-process", action="store_true", help="run the nodes in this process on one executor")
+    run.add_argument("--from-bag", default=None, metavar="BAG",
+                     help="run again the scenario a bag recorded (with its overrides; --set and --duration apply on top)")
     run.add_argument("--domain-id", default=None, metavar="N",
                      help="ROS domain of the run (default: ROS_DOMAIN_ID if set, else a free one, leased)")
     run.add_argument("--json", action="store_true", help="print the summary as JSON")

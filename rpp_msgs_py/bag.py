@@ -29,8 +29,10 @@ needs no rclpy; rclpy is imported lazily by :func:`read_bag` to deserialize.
 
 from __future__ import annotations
 
+import fcntl
 import importlib
 import json
+import os
 import re
 import struct
 import sys
@@ -219,6 +221,21 @@ class _Topic:
     message_count: int = 0
 
 
+def _open_exclusively(path: Path) -> IO[bytes]:
+    """``path`` opened for writing from scratch, under an exclusive advisory lock held until
+    it is closed (the kernel drops it with the process, even on SIGKILL): a second writer of
+    the same path is refused before it truncates anything, so a run never harms another's bag."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise BagError(f"{path} is being written by another recorder (another run with the same bag path?): "
+                       "refusing to touch it") from None
+    os.ftruncate(fd, 0)
+    return os.fdopen(fd, "wb")
+
+
 class BagWriter:
     """Writes one rosbag2-compatible MCAP file from serialized CDR messages.
 
@@ -250,7 +267,7 @@ class BagWriter:
         self._chunk_size = chunk_size
         self._flush_period_ns = flush_period_ns
         self._library = library
-        self._file: IO[bytes] = open(self.path, "wb")
+        self._file: IO[bytes] = _open_exclusively(self.path)
         self._mcap = self._start_mcap(summary_offsets=True)
         self._schema_ids: dict[str, int] = {}
         self._definitions: dict[str, str] = {}

@@ -738,3 +738,24 @@ def test_an_unreadable_run_bag_is_a_run_error_naming_the_file(tmp_path):
         path.write_bytes(content)
         with pytest.raises(RunError, match=re.escape(f"cannot read the bag {path}: ")):
             load_signals(path)
+
+
+def test_a_second_writer_of_the_same_path_is_refused_and_the_first_bag_is_unharmed(tmp_path):
+    """Two runs with the same bag path: the second recorder refuses it before truncating
+    anything; the first bag completes and reads back whole."""
+    from rpp_msgs_py.bag import BagError
+
+    path = tmp_path / "shared.mcap"
+    with BagWriter(path) as first:
+        first.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for i in range(10):
+            first.write("/joint_states", serialize_message(joint_state(i)), log_time_ns=i + 1)
+        first.flush()
+        size = path.stat().st_size
+        with pytest.raises(BagError, match="being written by another recorder"):
+            BagWriter(path)
+        assert path.stat().st_size == size
+    assert len(read_bag(path)["/joint_states"]) == 10
+    with BagWriter(path) as later:              # once closed, the path is free again
+        later.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    assert read_bag(path).get("/joint_states", []) == []

@@ -1,5 +1,5 @@
-"""``rpp run`` shows its progress on a terminal for runs longer than a few seconds and stays
-quiet when its output is not a terminal (a pipe, a CI log)."""
+"""``rpp run``: progress on a terminal for runs longer than a few seconds, quiet when its
+output is not a terminal (a pipe, a CI log); ``--from-bag`` runs a recorded scenario again."""
 
 from __future__ import annotations
 
@@ -39,3 +39,24 @@ def test_rpp_run_shows_progress_on_a_terminal_only(tmp_path):
     progress = f"s of {PROGRESS_MIN_S + 1.0:g} s ("
     assert progress not in _run(tmp_path, on_a_terminal=False)
     assert progress in _run(tmp_path, on_a_terminal=True)
+
+
+def test_a_run_from_a_bag_repeats_the_recorded_run_exactly(tmp_path, capsys):
+    """--from-bag takes the scenario (with its overrides and duration) from the bag's
+    metadata; in lockstep the new bag's trajectories equal the old one's, bit for bit."""
+    import numpy as np
+
+    from rpp_control.cli import main
+    from rpp_control.harness import load_signals
+
+    first, again = tmp_path / "first.mcap", tmp_path / "again.mcap"
+    assert main(["run", "exp6_inverse_dynamics_quintic", "--duration", "0.6", "--in-process", "--bag", str(first),
+                 "--set", "rpp_controller.inverse_dynamics.kp=[500, 380, 250]"]) == 0
+    assert main(["run", "--from-bag", str(first), "--in-process", "--bag", str(again)]) == 0
+    a, b = load_signals(first), load_signals(again)
+    assert len(a["joint_states"]["t"]) == len(b["joint_states"]["t"]) == 601
+    for key in ("joint_states", "effort_command"):
+        for field in ("position", "velocity", "effort"):
+            assert np.array_equal(a[key][field], b[key][field]), (key, field)
+    assert main(["run", "--from-bag", str(first), "--bag", str(first)]) == 2          # never over the original
+    assert "would write over it" in capsys.readouterr().err
