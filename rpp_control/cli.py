@@ -16,12 +16,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import signal
 import sys
 import textwrap
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 
@@ -29,6 +31,7 @@ if TYPE_CHECKING:
     from rpp_sim.model import ArmModel
 
     from .harness import RunResult
+    from .scenario import Scenario
 
 
 def _table(title: str, m: np.ndarray, rows: list[str] | None = None, cols: list[str] | None = None) -> str:
@@ -126,6 +129,33 @@ def _domain_id(args: argparse.Namespace) -> int | None:
     return domain_id_from(env, "ROS_DOMAIN_ID") if env else None
 
 
+class _Stopped(Exception):
+    """SIGINT or SIGTERM reached ``rpp run``: unwind, stopping the nodes and closing the bag."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum, self.name = signum, signal.Signals(signum).name
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM stop the run in order (the harness stops every node, the recorder
+    closes the bag, temporary files go), then ``rpp run`` exits with 128 + the signal: also
+    when SIGINT came in ignored (a background job of a script) or SIGTERM from a supervisor.
+    A second signal during the unwinding gets its previous handling."""
+    def stop(signum: int, frame: object) -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        raise _Stopped(signum)
+
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
 #: Runs longer than this (s of sim time) show their progress on a terminal.
 PROGRESS_MIN_S = 3.0
 
@@ -181,7 +211,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario, duration = check_run(scenario, args.duration, bag)
     domain_id = _domain_id(args)
     try:
-        with Harness(domain_id=domain_id) as harness:
+        with Harness(domain_id=domain_id) as harness, _stop_on_signals():
             how = ("leased for this run; set ROS_DOMAIN_ID or --domain-id to choose" if harness.domain_leased else
                    "yours" if harness.domain_exclusive else "yours, held by another rpp process too")
             print(f"running '{scenario.name}': {scenario.description} ({duration:g} s sim time) on ROS domain "
@@ -189,13 +219,16 @@ def cmd_run(args: argparse.Namespace) -> int:
             progress = _Progress(duration) if sys.stdout.isatty() and duration > PROGRESS_MIN_S else None
             try:
                 result = harness.run(scenario, duration=duration, bag=bag, processes=not args.in_process,
-                                     on_status=progress)
+                                     on_status=progress, timeout=args.timeout)
             finally:
                 if progress is not None:
                     progress.close()
     except RunError as exc:
         print(f"run failed: {exc}", file=sys.stderr)
         return 1
+    except _Stopped as stop:        # the nodes are stopped and the bag closed by the with blocks above
+        print(f"rpp: stopped by {stop.name}: the nodes are stopped, the bag {bag} is closed", file=sys.stderr)
+        return 128 + stop.signum
     s = result.summary()
     rest = _rest_against_prediction(result)
     if rest:
@@ -253,6 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--bag", default=None, help="MCAP file to write (default: runs/<scenario>.mcap)")
     run.add_argument("--set", action="append", metavar="NODE.PARAM=VALUE", help="override a parameter (repeatable)")
     run.add_argument("--in-process", action="store_true", help="run the nodes in this process on one executor")
+    run.add_argument("--timeout", type=float, default=None, metavar="S",
+                     help="wall seconds the whole run may take (default: from the duration and mode)")
     run.add_argument("--from-bag", default=None, metavar="BAG",
                      help="run again the scenario a bag recorded (with its overrides; --set and --duration apply on top)")
     run.add_argument("--domain-id", default=None, metavar="N",

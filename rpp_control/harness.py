@@ -262,6 +262,15 @@ def _check_outer_loop(scenario: Scenario) -> None:
                          "0 meaning every step), or the controller does not wait for the compliant frame")
 
 
+def default_timeout(scenario: Scenario, duration: float) -> float:
+    """The wall-time bound of a run that nothing else ends: start-up and shut-down (60 s),
+    plus the run itself: its duration in real time (twice, for a slow machine), and in
+    lockstep 20 wall s per sim s (a loop at 1/20 of real time is far below any machine's;
+    a stalled lockstep run ends sooner anyway, by the simulator's command_timeout)."""
+    realtime = scenario.node_parameters("rpp_sim").get("mode", "lockstep") == "realtime"
+    return 60.0 + (2.0 if realtime else 20.0) * duration
+
+
 class LiveRun:
     """A run in progress. A probe node in the harness's context follows /clock and the
     simulator's status and owns the clients used to act on the graph."""
@@ -283,7 +292,7 @@ class LiveRun:
         self.on_status: Callable[[dict[str, Any]], None] | None = None   # called with every status
         self.probe.create_subscription(Log, topics.ROSOUT, self._on_log, 100)
         self.executor.add_node(self.probe)
-        self.params_file = _params_file(scenario, duration, bag.with_suffix(".params.yaml"), processes, bag)
+        self.params_file = _params_file(scenario, duration, harness.workdir / f"{bag.stem}.params.yaml", processes, bag)
         self._started = time.monotonic()
         try:
             self._start_nodes()
@@ -370,7 +379,7 @@ class LiveRun:
             if not sim_ended_the_run:
                 raise self._failure(f"node {name} exited with code {proc.returncode}:\n{proc.stdout.read()[-3000:]}")
         if time.monotonic() - self._started > self.timeout:
-            raise RunError(f"run of '{self.scenario.name}' did not finish within {self.timeout:.0f} s wall time "
+            raise RunError(f"run of '{self.scenario.name}' did not finish within {self.timeout:g} s wall time "
                            f"(sim time {self.sim_time:.3f} s, status {self.status})")
 
     def spin_until(self, predicate: Callable[[], bool]) -> None:
@@ -493,15 +502,18 @@ class Harness:
         self._runs = 0
 
     def start(self, scenario: Scenario, *, duration: float | None = None, bag: str | Path | None = None,
-              processes: bool = False, timeout: float = 300.0) -> LiveRun:
+              processes: bool = False, timeout: float | None = None) -> LiveRun:
         """Start the graph for ``scenario`` for ``duration`` s of sim time (default: the
         scenario's); the returned LiveRun ends with :meth:`LiveRun.finish`. The scenario,
         duration and bag path are checked first (:func:`check_run`): a ValueError then, and
-        nothing written or started."""
+        nothing written or started. ``timeout`` (wall s) bounds the whole run; by default it
+        follows from the run: :func:`default_timeout`."""
         bag = Path(bag) if bag is not None else self.workdir / f"{scenario.name}_{self._runs + 1}.mcap"
         scenario, run_duration = check_run(scenario, duration, bag)
         self._runs += 1
         bag.parent.mkdir(parents=True, exist_ok=True)
+        if timeout is None:
+            timeout = default_timeout(scenario, run_duration)
         return LiveRun(self, scenario, run_duration, bag, processes, timeout)
 
     def run(self, scenario: Scenario, *, on_status: Callable[[dict[str, Any]], None] | None = None,
