@@ -3,7 +3,7 @@ compliance (13, 14), impedance (15a/b), admittance as two nodes (16a/b: rpp_admi
 compliant frame tracked by rpp_controller's impedance law), force control with an inner
 position loop (17 P, 18 PI) and parallel force/position control (19 P, 20 PI).
 
-Every expectation is computed here from /work/shared/reference/control-laws.md
+Every expectation is computed here from shared/reference/control-laws.md
 ("Interaction control") with the scenario's own parameters (read from its YAML, the laws'
 defaults where it gives none), never copied from a run:
 

@@ -11,7 +11,7 @@ Three kinds of check:
   (``model.forward_dynamics`` with tau_ext = -J_A^T h_e) obeys the law's closed-loop equation;
 * rest points against a spring wall (``rpp_sim.simulator.Simulation``, a wall normal to x
   at 0.6, dt = 1 ms, from q = 0) against the analytic formulas of
-  /work/shared/reference/control-laws.md, recomputed here from the gains (and checked to
+  shared/reference/control-laws.md, recomputed here from the gains (and checked to
   reproduce the report's printed numbers);
 * the force laws' state (seeding, time steps, anti-windup) and the admittance integrator
   (closed-form step response, steady state, validation).
