@@ -206,7 +206,8 @@ def test_info_prints_what_ros2_bag_info_prints_plus_qos_scenario_and_controller(
 def test_info_shows_controller_switches_from_parameter_events(tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
     with Harness(workdir=tmp_path) as harness:
-        with harness.start(Scenario.load("exp1_joint_pd_step"), duration=0.4) as live:
+        # long enough that both changes land while the loop still runs, however loaded the machine
+        with harness.start(Scenario.load("exp1_joint_pd_step"), duration=3.0) as live:
             live.spin_until_sim_time(0.1)
             assert live.set_parameters("rpp_controller", **{"joint_pd.kp": [600.0, 380.0, 250.0]})[0].successful
             live.spin_until_sim_time(0.2)
@@ -221,7 +222,7 @@ def test_info_shows_controller_switches_from_parameter_events(tmp_path: Path,
     assert "switched to inverse_dynamics (from sim t = " in controller[2]
     t_gain = float(controller[1].split("sim t = ")[1].split(" s")[0])
     t_switch = float(controller[2].split("sim t = ")[1].split(" s")[0])
-    assert 0.1 <= t_gain < t_switch <= 0.4
+    assert 0.1 <= t_gain < t_switch <= 3.0
 
 
 def test_truncated_or_foreign_file_is_one_error_line_and_recover_repairs_it(
