@@ -233,6 +233,20 @@ class _ForceLaw(_MassDamperLaw):
                         internal: ForceLoopState) -> tuple[tuple[str, ...], Array]:
         return X_F_NAMES, internal.x_F
 
+    def _inner_loop(self, ref: CartesianReference, x: Array, xdot: Array, x_f: Array,
+                    gains: Mapping[str, Any]) -> tuple[Array, Array, Array]:
+        """(the commanded end-effector acceleration, the published error, its rate)."""
+        raise NotImplementedError
+
+    def compute(self, model: RppModel, state: RobotState, ref: CartesianReference,  # type: ignore[override]
+                gains: Mapping[str, Any], options: Mapping[str, Any], internal: ForceLoopState) -> LawOutput:
+        q, qdot = state.q, state.qdot
+        h_e, x_f, new = self._step(state, gains, internal)
+        jac = model.analytical_jacobian(q)
+        xdot = jac @ qdot
+        xdd_command, error, error_dot = self._inner_loop(ref, model.ee_position(q), xdot, x_f, gains)
+        return LawOutput(task_space_torque(model, q, qdot, xdd_command, h_e, jac=jac), error, error_dot, new)
+
     def _step(self, state: RobotState, gains: Mapping[str, Any],
               internal: ForceLoopState) -> tuple[Array, Array, ForceLoopState]:
         """(h_e, x_F at this state, the state after this state's update)."""
@@ -274,15 +288,10 @@ class ForceControl(_ForceLaw):
     def _x_r(self, x: Array) -> Array | None:
         return x
 
-    def compute(self, model: RppModel, state: RobotState, ref: CartesianReference,  # type: ignore[override]
-                gains: Mapping[str, Any], options: Mapping[str, Any], internal: ForceLoopState) -> LawOutput:
-        q, qdot = state.q, state.qdot
-        h_e, x_f, new = self._step(state, gains, internal)
-        jac = model.analytical_jacobian(q)
-        xdot = jac @ qdot
-        error = x_f - model.ee_position(q)
-        xdd_command = (gains["kp"] * error - gains["kd"] * xdot) / gains["md"]
-        return LawOutput(task_space_torque(model, q, qdot, xdd_command, h_e, jac=jac), error, -xdot, new)
+    def _inner_loop(self, ref: CartesianReference, x: Array, xdot: Array, x_f: Array,
+                    gains: Mapping[str, Any]) -> tuple[Array, Array, Array]:
+        error = x_f - x
+        return (gains["kp"] * error - gains["kd"] * xdot) / gains["md"], error, -xdot
 
 
 class ParallelForcePositionControl(_ForceLaw):
@@ -310,12 +319,7 @@ class ParallelForcePositionControl(_ForceLaw):
     def _x_r(self, x: Array) -> Array | None:
         return None
 
-    def compute(self, model: RppModel, state: RobotState, ref: CartesianReference,  # type: ignore[override]
-                gains: Mapping[str, Any], options: Mapping[str, Any], internal: ForceLoopState) -> LawOutput:
-        q, qdot = state.q, state.qdot
-        h_e, x_f, new = self._step(state, gains, internal)
-        jac = model.analytical_jacobian(q)
-        xdot = jac @ qdot
-        x_tilde, xdot_tilde = ref.x - model.ee_position(q), ref.xdot - xdot
-        xdd_command = ref.xddot + (gains["kd"] * xdot_tilde + gains["kp"] * (x_f + x_tilde)) / gains["md"]
-        return LawOutput(task_space_torque(model, q, qdot, xdd_command, h_e, jac=jac), x_tilde, xdot_tilde, new)
+    def _inner_loop(self, ref: CartesianReference, x: Array, xdot: Array, x_f: Array,
+                    gains: Mapping[str, Any]) -> tuple[Array, Array, Array]:
+        x_tilde, xdot_tilde = ref.x - x, ref.xdot - xdot
+        return ref.xddot + (gains["kd"] * xdot_tilde + gains["kp"] * (x_f + x_tilde)) / gains["md"], x_tilde, xdot_tilde
