@@ -21,16 +21,29 @@ One run on one machine prints:
 (c) steps per second of the same loop without DDS: ``Simulation.step`` and the law's
     ``compute`` (with the reference sample) called in a plain Python loop;
 
-and b/a against the goal b/a >= 0.6. (a) and (b) are the best of 3 runs each, the runs
-alternating so that both meet the same spells of a noisy machine. Every process loads
-the project's Fast DDS profile (:data:`rpp_msgs_py.dds.FASTDDS_PROFILES`).
+and b/a against the goal b/a >= 0.6. Next to (b):
+
+- (b) without the recorder (rpp_sim + rpp_controller only), and the recorder's share of
+  the loop, 1 - (b) / that, against the goal <= 10 %, both from the simulator's own
+  ``real_time_factor`` (its final status: steps over its stepping wall time), the one
+  measure both runs have;
+- (b) under load: the same run with :data:`COMPETITORS` CPU-bound processes
+  (``python -c 'while True: pass'``, started before the run and killed after it) competing
+  for the CPUs, with the nodes' default ``busy_wait`` and with ``busy_wait = 0``, and the
+  ratio loaded / unloaded against the goal >= 0.5 (issue 12: on 2 CPUs two pollers and a
+  competitor fight for the cores).
+
+(a), (b) and the variants next to (b) are the best of 3 runs each, the runs alternating so
+that all meet the same spells of a noisy machine. Every process loads the project's Fast
+DDS profile (:data:`rpp_msgs_py.dds.FASTDDS_PROFILES`).
 
 Below the goal, or with ``--profile``, it adds a profile hint: the cost
 per step of each piece of the simulator's and controller's work, timed in this
 process on the real nodes and the core they call, and ping-pong variants that
 isolate the executor style and the recorder, and (b) without ``busy_wait``.
 
-Run: ``python bench/bench_graph.py [--steps N]`` (about a minute at the default N).
+Run: ``python bench/bench_graph.py [--steps N]`` (one to two minutes at the default N;
+``--no-load`` leaves out the runs under load).
 Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in a leased
 ROS domain of its own (:mod:`rpp_msgs_py.dds`).
 """
@@ -42,6 +55,7 @@ import json
 import os
 import platform
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -62,6 +76,16 @@ configure_middleware()   # the project's Fast DDS profile here too, as in every 
 
 SCENARIO = "exp1_joint_pd_step"
 GOAL_RATIO = 0.6
+#: The recorder's share of the lockstep loop, 1 - (b) / (b without recorder), at most this.
+GOAL_RECORDER_SHARE = 0.10
+#: (b) under load / (b) unloaded, at least this.
+GOAL_LOADED_RATIO = 0.5
+#: CPU-bound processes competing with the loaded variants of (b).
+COMPETITORS = 1
+#: The loaded variants of (b): label and parameter overrides per node.
+LOADED_VARIANTS: tuple[tuple[str, dict[str, dict[str, Any]]], ...] = (
+    ("default busy_wait", {}),
+    ("busy_wait = 0", {"rpp_sim": {"busy_wait": 0.0}, "rpp_controller": {"busy_wait": 0.0}}))
 PING_TOPIC = "/bench/ping"
 PONG_TOPIC = "/bench/pong"
 JOINT_NAMES = ("theta1", "d2", "d3")
@@ -267,11 +291,36 @@ def ping_pong(round_trips: int, style: str = "executor", shape: str = "bare", wi
 
 
 # --- (b) the lockstep loop over DDS ------------------------------------------------
-def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None) -> dict[str, Any]:
+class CpuHogs:
+    """``n`` CPU-bound child processes (``python -c 'while True: pass'``) for the span of a
+    ``with`` block: started on entry, killed on exit (only the processes started here)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.procs: list[subprocess.Popen] = []
+
+    def __enter__(self) -> "CpuHogs":
+        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"], stdin=subprocess.DEVNULL)
+                      for _ in range(self.n)]
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for proc in self.procs:
+            proc.kill()
+        for proc in self.procs:
+            proc.wait()
+        self.procs = []
+
+
+def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None,
+                  competitors: int = 0, strict: bool = True) -> dict[str, Any]:
     """Run the scenario for ``steps`` steps with each node its own process (``overrides``:
-    parameters per node on top of the scenario's); the stepping rate from the bag
-    (publish_time and log_time spans of /joint_states) and steps over the harness's
-    ``wall_time``."""
+    parameters per node on top of the scenario's; ``competitors``: CPU-bound processes
+    running meanwhile, :class:`CpuHogs`); the stepping rate from the bag (publish_time and
+    log_time spans of /joint_states, over the steps between the first and last recorded),
+    steps over the harness's ``wall_time`` and the simulator's own rate (``sim_rate``: its
+    final ``real_time_factor`` / dt). A recorder that lost /joint_states messages (a
+    starved one) is an error if ``strict``, else ``lost`` says how many."""
     from mcap.reader import make_reader
 
     from rpp_control.harness import Harness
@@ -281,28 +330,34 @@ def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None
     for node, values in (overrides or {}).items():
         scenario.parameters.setdefault(node, {}).update(values)
     dt = float(scenario.parameters["rpp_sim"].get("dt", 1e-3))
-    with Harness() as harness:
+    with CpuHogs(competitors), Harness() as harness:
         result = harness.run(scenario, duration=steps * dt, processes=True, timeout=300.0)
-        publish_ns, log_ns = [], []
+        publish_ns, log_ns, stamp_ns = [], [], []
         with open(result.bag, "rb") as stream:
             for _, _, message in make_reader(stream).iter_messages(topics=["/joint_states"]):
                 publish_ns.append(message.publish_time)
                 log_ns.append(message.log_time)
-    if result.steps != steps or len(publish_ns) != steps + 1:
+                sec, nanosec = struct.unpack_from("<iI", message.data, 4)   # header.stamp, after the CDR header
+                stamp_ns.append(sec * 1_000_000_000 + nanosec)
+    lost = steps + 1 - len(publish_ns)
+    if result.steps != steps or (strict and lost) or len(publish_ns) < 2:
         raise RuntimeError(f"expected {steps} steps and {steps + 1} /joint_states messages, got {result.steps} steps "
                            f"and {len(publish_ns)} messages (status {result.status})")
+    spanned = round((max(stamp_ns) - min(stamp_ns)) * 1e-9 / dt)   # steps between the first and last recorded
     publish_span = (max(publish_ns) - min(publish_ns)) * 1e-9
     log_span = (max(log_ns) - min(log_ns)) * 1e-9
-    return {"steps": steps, "publish_rate": steps / publish_span, "log_rate": steps / log_span,
+    return {"steps": steps, "lost": lost, "publish_rate": spanned / publish_span, "log_rate": spanned / log_span,
             "wall_time": result.wall_time, "wall_rate": steps / result.wall_time,
+            "sim_rate": float(result.status.get("real_time_factor", float("nan"))) / dt,
             "dropped_commands": float(result.status.get("dropped_commands", 0)), "q_last": result.q[-1]}
 
 
-def lockstep_rate_without_recorder(steps: int) -> float:
+def lockstep_rate_without_recorder(steps: int) -> dict[str, float]:
     """Steps per second of the lockstep loop with only rpp_sim and rpp_controller as
-    processes (no recorder), timed by a probe in this process from the simulator's
-    "running" to its "done" status (the probe is matched before the controller starts,
-    so both arrive live)."""
+    processes (no recorder): ``probe_rate`` timed by a probe in this process from the
+    simulator's "running" to its "done" status (the probe is matched before the controller
+    starts, so both arrive live), ``sim_rate`` the simulator's own (its final
+    ``real_time_factor`` / dt)."""
     import rclpy
     import yaml
     from rclpy.executors import SingleThreadedExecutor
@@ -316,8 +371,10 @@ def lockstep_rate_without_recorder(steps: int) -> float:
     seen: list[tuple[float, dict[str, Any]]] = []
     with DomainLease() as domain_id, tempfile.TemporaryDirectory(prefix="rpp_bench_") as tmp:
         params = Path(tmp) / "params.yaml"
+        # command_timeout: the controller, started once the simulator waits, may take more than the
+        # default 5 s to come up on a loaded machine.
         sim_parameters = {**scenario.node_parameters("rpp_sim"), "duration": steps * dt, "min_subscribers": 1,
-                          "exit_on_done": True}
+                          "exit_on_done": True, "command_timeout": 60.0}
         params.write_text(yaml.safe_dump({
             "rpp_sim": {"ros__parameters": sim_parameters},
             "rpp_controller": {"ros__parameters": scenario.node_parameters("rpp_controller")}}))
@@ -351,11 +408,12 @@ def lockstep_rate_without_recorder(steps: int) -> float:
             executor.shutdown(timeout_sec=0)
             node.destroy_node()
             context.try_shutdown()
-    started = min(t for t, s in seen if s["status"] == "running")
     ended, final = next((t, s) for t, s in seen if s["status"] in ("done", "failed"))
-    if final["status"] != "done" or int(final["steps"]) != steps:
+    started = min((t for t, s in seen if s["status"] == "running"), default=None)
+    if started is None or final["status"] != "done" or int(final["steps"]) != steps:
         raise RuntimeError(f"the run without recorder ended with {final}")
-    return steps / (ended - started)
+    return {"probe_rate": steps / (ended - started),
+            "sim_rate": float(final.get("real_time_factor", float("nan"))) / dt}
 
 
 # --- (c) the same loop without DDS -------------------------------------------------
@@ -598,6 +656,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="lockstep steps of (b), plain-loop steps of (c) and ping-pong round trips of (a)")
     parser.add_argument("--no-profile", action="store_true", help="skip the profile hint even below the goal")
     parser.add_argument("--profile", action="store_true", help="print the profile hint even above the goal")
+    parser.add_argument("--no-load", action="store_true", help="leave out the runs of (b) under load")
     parser.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
     parser.add_argument("--style", choices=STYLES, default="executor", help=argparse.SUPPRESS)
     parser.add_argument("--shape", choices=SHAPES, default="bare", help=argparse.SUPPRESS)
@@ -618,10 +677,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bench_graph: {platform.node()}, {os.cpu_count()} CPUs (load average {load:.2f} at start), "
           f"Python {platform.python_version()}, RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')}, "
           f"pinocchio {pinocchio.__version__}; scenario {SCENARIO}, {args.steps} steps / round trips")
-    runs, lockstep_runs = [], []
-    for _ in range(REPEATS):   # alternating: both see the same spells of machine noise
+    runs, lockstep_runs, bare_runs = [], [], []
+    loaded_runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in LOADED_VARIANTS}
+    for _ in range(REPEATS):   # alternating: all see the same spells of machine noise
         runs.append(ping_pong(args.steps))
         lockstep_runs.append(lockstep_rate(args.steps))
+        bare_runs.append(lockstep_rate_without_recorder(args.steps))
+        if not args.no_load:
+            for label, overrides in LOADED_VARIANTS:
+                loaded_runs[label].append(lockstep_rate(args.steps, overrides, competitors=COMPETITORS, strict=False))
     a = max(runs)
     print(f"(a) bare rclpy ping-pong, 2 processes, JointState <-> JointState, STREAM_QOS: "
           f"{a:9.0f} round trips/s  ({1e6 / a:7.1f} us each; best of {REPEATS}: "
@@ -642,17 +706,58 @@ def main(argv: list[str] | None = None) -> int:
     ratio = b["publish_rate"] / a
     verdict = "meets" if ratio >= GOAL_RATIO else "BELOW"
     print(f"b/a = {ratio:.3f}   (goal b/a >= {GOAL_RATIO}: {verdict} the goal);  c/b = {c / b['publish_rate']:.1f}")
+    without = max(r["sim_rate"] for r in bare_runs)
+    print_recorder_share(lockstep_runs, bare_runs)
+    if not args.no_load:
+        print_loaded(lockstep_runs, loaded_runs)
 
     if args.profile or (ratio < GOAL_RATIO and not args.no_profile):
-        print_profile_hint(args.steps, a, b["publish_rate"])
+        print_profile_hint(args.steps, a, b["publish_rate"], without)
     print(f"total bench time {time.monotonic() - started:.1f} s (load average now {os.getloadavg()[0]:.2f}: "
           f"other work on the machine lowers every rate)")
     return 0
 
 
-def print_profile_hint(steps: int, a: float, b: float) -> None:
+def _best(runs: list[dict[str, Any]], key: str = "sim_rate") -> float:
+    return max(r[key] for r in runs)
+
+
+def _listing(runs: list[dict[str, Any]], key: str = "sim_rate") -> str:
+    return ", ".join(f"{r[key]:.0f}" for r in runs)
+
+
+def print_recorder_share(with_recorder: list[dict[str, Any]], without: list[dict[str, float]]) -> None:
+    """(b) with and without the recorder, by the simulator's own rate, and the recorder's share."""
+    rec, bare = _best(with_recorder), _best(without)
+    share = 1.0 - rec / bare
+    verdict = "meets" if share <= GOAL_RECORDER_SHARE else "ABOVE"
+    print(f"(b) by the simulator's own real_time_factor: with recorder {rec:.0f} steps/s ({_listing(with_recorder)}), "
+          f"rpp_sim + rpp_controller only {bare:.0f} steps/s ({_listing(without)}); best of {len(without)} each")
+    print(f"    recorder share 1 - with/without = {share * 100:.1f} %   (goal <= {GOAL_RECORDER_SHARE * 100:.0f} %: "
+          f"{verdict} the goal)")
+
+
+def print_loaded(unloaded: list[dict[str, Any]], loaded: dict[str, list[dict[str, Any]]]) -> None:
+    """(b) under load next to (b), and loaded / unloaded against GOAL_LOADED_RATIO (the
+    default busy_wait is the one the goal is about)."""
+    base = _best(unloaded, "publish_rate")
+    print(f"(b) with {COMPETITORS} competing CPU-bound process(es) on {os.cpu_count()} CPUs (publish_time spans, "
+          f"best of {REPEATS}; unloaded {base:.0f} steps/s):")
+    for label, runs in loaded.items():
+        rate = _best(runs, "publish_rate")
+        ratio = rate / base
+        verdict = "meets" if ratio >= GOAL_LOADED_RATIO else "BELOW"
+        lost = [r["lost"] for r in runs if r["lost"]]
+        print(f"    loaded, {label:18s} {rate:7.0f} steps/s ({_listing(runs, 'publish_rate')}): loaded/unloaded = "
+              f"{ratio:.2f}  (goal >= {GOAL_LOADED_RATIO}: {verdict} the goal)"
+              + (f"; the starved recorder LOST /joint_states messages in {len(lost)} run(s): "
+                 f"{', '.join(map(str, lost))} of {runs[0]['steps'] + 1}" if lost else ""))
+
+
+def print_profile_hint(steps: int, a: float, b: float, without_recorder: float | None = None) -> None:
     """Per-step costs in the simulator and controller processes, and variants of (a) and
-    (b) that isolate the recorder, the message count and the executor style."""
+    (b) that isolate the recorder, the message count and the executor style
+    (``without_recorder``: (b) without the recorder as measured already, else measured here)."""
     print("\nprofile hint: where a lockstep step's time goes (us per step, timed in-process, best of 5)")
     rows = profile_costs()
     width = max(len(what) for _, what, _ in rows)
@@ -684,7 +789,7 @@ def print_profile_hint(steps: int, a: float, b: float) -> None:
     except RuntimeError as exc:
         print(f"  variant of (b) with busy_wait = 0: failed ({exc})")
     try:
-        rate = max(lockstep_rate_without_recorder(steps) for _ in range(VARIANT_RUNS))
+        rate = without_recorder or max(lockstep_rate_without_recorder(steps)["sim_rate"] for _ in range(VARIANT_RUNS))
         print(f"  variant of (b): {'rpp_sim + rpp_controller only, no recorder':61s} {rate:7.0f} steps/s       "
               f"({1e6 / rate:6.1f} us, {rate / a:.2f} x a)")
     except RuntimeError as exc:

@@ -22,19 +22,24 @@ the controller's: a rejected change says why and keeps the old values.
 from __future__ import annotations
 
 import sys
+
+if __name__ == "__main__":          # before the imports below (seconds on a loaded machine)
+    from rpp_msgs_py.stopping import catch_early_signals
+    catch_early_signals()
+
 from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from rpp_msgs_py import cdr, convert, dds, topics
-from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec, spin_until_shutdown
+from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
+from rpp_msgs_py.stopping import run_node
 from rpp_sim.model import RppModel, load_model
 
 from .admittance import AdmittanceGains, AdmittanceState, admittance_step, compliant_frame
@@ -149,11 +154,7 @@ class AdmittanceNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    dds.configure_middleware()
-    rclpy.init(args=argv)
-    node = AdmittanceNode()
-    spin_until_shutdown(node, StreamExecutor(busy_wait=node.params.values["busy_wait"]))
-    return 0
+    return run_node(argv, AdmittanceNode, lambda node: StreamExecutor(busy_wait=node.params.values["busy_wait"]))
 
 
 if __name__ == "__main__":

@@ -233,6 +233,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     rest = _rest_against_prediction(result)
     if rest:
         s["rest"] = rest
+    realtime = _realtime_summary(result.status)
+    if realtime:
+        s["realtime"] = realtime
     if args.json:
         print(json.dumps(s, indent=2))
         return 0 if s["status"] == "done" else 1
@@ -248,7 +251,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     if rest:
         print(f"rest along {rest['axis']}       measured {rest['position']:.6f} m, {rest['force']:.5g} N; "
               f"predicted {rest['predicted_position']:.6f} m, {rest['predicted_force']:.5g} N ({rest['law']})")
+    if realtime:
+        print(f"real time         {100 * realtime['fresh_fraction']:.2f} % fresh command steps "
+              f"({realtime['fresh_command_steps']} of {realtime['fresh_command_steps'] + realtime['stale_command_steps']}),"
+              f" {realtime['late_steps']} late steps, {realtime['missed_deadlines']} missed deadlines\n"
+              f"step period       median {1e3 * realtime['step_period_median']:.3f} ms, p99 "
+              f"{1e3 * realtime['step_period_p99']:.3f} ms, max {1e3 * realtime['step_period_max']:.3f} ms")
     return 0 if s["status"] == "done" else 1
+
+
+#: What the simulator's status says of a real-time run (absent in lockstep).
+REALTIME_KEYS = ("fresh_command_steps", "stale_command_steps", "fresh_fraction", "late_steps", "missed_deadlines",
+                 "step_period_median", "step_period_p99", "step_period_max")
+
+
+def _realtime_summary(status: dict) -> dict | None:
+    """A real-time run's fresh and stale command steps, late steps, missed deadlines and step
+    period figures (s) from the simulator's final status; None in lockstep."""
+    if "fresh_command_steps" not in status:
+        return None
+    return {key: status.get(key, 0) for key in REALTIME_KEYS}
 
 
 def _rest_against_prediction(result: "RunResult") -> dict | None:
@@ -275,6 +297,110 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
         sc = Scenario.load(name)
         print(f"{name:40s} {sc.duration:5.1f} s  {sc.description}")
     return 0
+
+
+SWEEP_HELP = """\
+Run many variants of a scenario offline (no DDS: the nodes' laws and simulator step in a plain
+loop, bit for bit a lockstep run), one process per CPU, and print one line of figures per variant.
+
+--set-grid NODE.PARAM=ALTERNATIVES: ALTERNATIVES is a YAML list whose every element is one value
+of the parameter; the variants are every combination of all --set-grid lists. A list-valued
+parameter's alternatives are lists, so they take their own brackets:
+  --set-grid 'rpp_controller.joint_pd.kp=[[100,100,100],[400,380,250]]'   (2 variants)
+  --set-grid 'rpp_sim.wall.stiffness=[5,50,500]'                          (3 variants)
+The outer brackets may be left out ('...kp=[100,100,100],[400,380,250]', 'stiffness=5,50,500');
+an alternative given twice is refused ('kp=[10,10,10]' is three times 10: write kp=[[10,10,10]]).
+"""
+
+
+def add_sweep_command(sub: "argparse._SubParsersAction") -> None:
+    """The ``rpp sweep`` subcommand (issue 12, "Sweeps"; :mod:`rpp_control.sweep`)."""
+    sweep = sub.add_parser("sweep", help="run many variants of a scenario offline, in parallel: a table, CSV and plot",
+                           description=SWEEP_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sweep.add_argument("scenario", help="scenario name or YAML path")
+    sweep.add_argument("--set-grid", action="append", default=[], metavar="NODE.PARAM=[A,B,...]",
+                       help="alternatives of a parameter, a YAML list (repeatable: the variants are the product)")
+    sweep.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                       help="override a parameter for every variant (repeatable)")
+    sweep.add_argument("--duration", type=float, default=None, help="sim time of each run, s (default: the scenario's)")
+    sweep.add_argument("--jobs", type=int, default=None, metavar="N",
+                       help="worker processes (default: the CPUs available; 1: in this process)")
+    sweep.add_argument("--csv", default=None, metavar="FILE", help="write the rows to this CSV file")
+    sweep.add_argument("--plot", default=None, metavar="FILE", help="plot the figures against --x (.png, .svg or .pdf)")
+    sweep.add_argument("--x", default=None, metavar="KEY",
+                       help="the plot's x: a swept parameter, KEY[i] for element i of a list (default: the first "
+                       "--set-grid parameter)")
+    sweep.add_argument("--y", action="append", default=None, metavar="KEY",
+                       help="a figure to plot: final_error, max_error, max_torque, final_q (every axis) or a column "
+                       "such as max_error.d2 (repeatable; default: final_error and max_torque)")
+    sweep.set_defaults(func=cmd_sweep)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``rpp sweep``: the variants' table and the wall time; the CSV and the plot if asked.
+    Everything is checked before anything runs (one ``rpp: error:`` line)."""
+    import time
+
+    from .offline import build_offline
+    from .scenario import Scenario
+    from .sweep import (available_jobs, check_plot_keys, check_variants, grid, parse_grid_assignment, plot, sweep,
+                        write_csv)
+
+    alternatives: dict[str, list] = {}
+    for item in args.set_grid:
+        key, values = parse_grid_assignment(item)
+        if key in alternatives:
+            raise ValueError(f"--set-grid '{item}': {key} is given twice; put all its alternatives in one list")
+        alternatives[key] = values
+    if args.jobs is not None and args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    x_key = args.x or next(iter(alternatives), None)
+    y_keys = args.y or ["final_error", "max_torque"]
+    for option, path in (("--csv", args.csv), ("--plot", args.plot)):
+        if path and Path(path).is_dir():
+            raise ValueError(f"{option} {path} is a directory: give a file name")
+    if args.plot:
+        if Path(args.plot).suffix.lower() not in (".png", ".svg", ".pdf"):
+            raise ValueError(f"--plot {args.plot}: the file must end in .png, .svg or .pdf")
+        if x_key is None:
+            raise ValueError("--plot needs --x or a --set-grid parameter to plot against")
+        check_plot_keys(x_key, y_keys, list(alternatives))
+    scenario = Scenario.load(args.scenario).with_overrides(args.set)
+    variants = grid(alternatives) if alternatives else [{}]
+    check_variants(scenario, variants)       # as sweep() does, but before the first line is printed
+    build_offline(scenario, args.duration)
+    jobs = min(args.jobs or available_jobs(), len(variants))
+    print(f"sweeping '{scenario.name}': {len(variants)} variant{'s' if len(variants) != 1 else ''} offline, "
+          f"{jobs} process{'es' if jobs != 1 else ''}", flush=True)
+    started = time.perf_counter()
+    rows = sweep(scenario, variants, jobs=jobs, duration=args.duration)
+    wall = time.perf_counter() - started
+    fmt = lambda values: "[" + ", ".join(f"{v:.3g}" for v in values) + "]"  # noqa: E731
+    keys = list(alternatives)
+    table = [["#", *keys, "status", "steps", "final |error|", "max |error|", "max |torque|"]]
+    for row in rows:
+        shown = [row.get(k) if isinstance(row.get(k), str) else json.dumps(row.get(k)) for k in keys]
+        cells = [str(row["variant"]), *shown, row["status"], str(row["steps"])]
+        if row["status"] == "done":
+            cells += [fmt(v for k, v in row.items() if k.startswith(f"{figure}."))
+                      for figure in ("final_error", "max_error", "max_torque")]
+        else:
+            cells.append(row["reason"])
+        table.append(cells)
+    widths: dict[int, int] = {}
+    for cells in table:                 # the last cell of a line (figures, or a failed run's reason) is not padded
+        for i, cell in enumerate(cells[:-1]):
+            widths[i] = max(widths.get(i, 0), len(cell))
+    for cells in table:
+        print("  " + "  ".join(cell.ljust(widths[i]) if i < len(cells) - 1 else cell for i, cell in enumerate(cells)))
+    failed = sum(row["status"] != "done" for row in rows)
+    print(f"{len(rows)} variants ({failed} failed) in {wall:.2f} s wall: {len(rows) / wall:.1f} variants/s on "
+          f"{jobs} process{'es' if jobs != 1 else ''}")
+    if args.csv:
+        print(f"csv   {write_csv(rows, args.csv)}")
+    if args.plot and x_key is not None:
+        print(f"plot  {plot(rows, x_key, y_keys, args.plot)}")
+    return 0 if failed == 0 else 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -326,6 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     figures = sub.add_parser("figures", help="run every built-in scenario of the report and plot each, with an index")
     add_figures_arguments(figures)
     figures.set_defaults(func=figures_command)
+    add_sweep_command(sub)
     return parser
 
 

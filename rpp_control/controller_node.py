@@ -22,19 +22,24 @@ estimate, a force law's x_F) goes out on ``/rpp/controller/state``.
 from __future__ import annotations
 
 import sys
+
+if __name__ == "__main__":          # before the imports below (seconds on a loaded machine)
+    from rpp_msgs_py.stopping import catch_early_signals
+    catch_early_signals()
+
 import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from rpp_msgs_py import cdr, convert, dds, topics
-from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec, spin_until_shutdown
+from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
+from rpp_msgs_py.stopping import run_node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from rpp_sim.model import ROBOTS, ArmModel, load_model
@@ -366,11 +371,7 @@ class ControllerNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    dds.configure_middleware()
-    rclpy.init(args=argv)
-    node = ControllerNode()
-    spin_until_shutdown(node, StreamExecutor(busy_wait=node.params.values["busy_wait"]))
-    return 0
+    return run_node(argv, ControllerNode, lambda node: StreamExecutor(busy_wait=node.params.values["busy_wait"]))
 
 
 if __name__ == "__main__":

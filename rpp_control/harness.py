@@ -28,10 +28,13 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from dataclasses import dataclass, field
+import weakref
+from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable, Iterator, Mapping
 
 import numpy as np
 import rclpy
@@ -43,9 +46,9 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rpp_msgs_py import convert, topics
-from rpp_msgs_py.bag import read_bag
-from rpp_msgs_py.dds import DomainLease, configure_middleware, localhost_env
+from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py.bag import RawBagReader, RawMessages
+from rpp_msgs_py.dds import PARENT_VARIABLE, DomainLease, configure_middleware, localhost_env
 from rpp_msgs_py.executor import StreamExecutor
 from rpp_msgs_py.params import ParameterError, ParamSpec, did_you_mean
 
@@ -72,13 +75,18 @@ class RunError(RuntimeError):
 class RunResult:
     """What a run produced: the bag, the simulator's final status, the wall time of the
     stepping (from t = 0 to the end, start-up excluded) and the signals as arrays (one row
-    per /joint_states message; t in sim seconds)."""
+    per message; t in sim seconds). ``signals`` defaults to the bag's, each read on first
+    use (:class:`RunSignals`)."""
 
     scenario: Scenario
     bag: Path
     status: dict[str, Any]
     wall_time: float
-    signals: dict[str, dict[str, np.ndarray]] = field(default_factory=dict)
+    signals: Mapping[str, dict[str, np.ndarray]] = None  # type: ignore[assignment]  # None: the bag's
+
+    def __post_init__(self) -> None:
+        if self.signals is None:
+            self.signals = RunSignals(self.bag) if self.bag is not None else {}
 
     @property
     def steps(self) -> int:
@@ -113,7 +121,10 @@ class RunResult:
         return self.signals["controller_reference"]["position"]
 
     def summary(self) -> dict[str, Any]:
-        """Final and max |error| per axis, max |torque| per joint, steps, real-time factor."""
+        """Final and max |error| per axis, max |torque| per joint, steps, real-time factor
+        (reads only the controller error and the effort commands)."""
+        if isinstance(self.signals, RunSignals):
+            self.signals.load(["controller_error", "effort_command"])    # one pass over the bag for both
         err, tau = np.abs(self.error), np.abs(self.command)
         sim_time = self.steps * float(self.scenario.parameters["rpp_sim"].get("dt", 1e-3))
         return {
@@ -132,41 +143,355 @@ JOINT_SIGNALS = {topics.JOINT_STATES: "joint_states", topics.EFFORT_COMMAND: "ef
                  topics.CONTROLLER_STATE: "controller_state", topics.ADMITTANCE_STATE: "admittance_state"}
 
 
-def _stamps(messages: list) -> np.ndarray:
-    return np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in messages])
+#: Every signal key of :attr:`RunResult.signals` and the topic it is read from.
+SIGNAL_TOPICS = {**{key: topic for topic, key in JOINT_SIGNALS.items()},
+                 "cartesian_reference": topics.CARTESIAN_REFERENCE_COMMAND, "contact_wrench": topics.CONTACT_WRENCH}
+#: Columns of the N x k arrays of a signal with no message (N = 0): the arm's three joints or axes.
+EMPTY_COLUMNS = 3
 
 
-def load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
-    """The numeric topics of a run's bag as arrays: for the JointState topics t (sim
-    time of the header stamp), position, velocity, effort (N x 3); for the contact
-    wrench t and force (N x 3). A bag that cannot be read (cut short, or written over by
-    another run) raises RunError naming it."""
+class _Rows:
+    """One signal's rows, filled chunk by chunk into arrays allocated once from the bag's
+    message count (grown if it was short): messages laid out as one already seen are
+    decoded together straight from the chunk's bytes (:func:`~rpp_msgs_py.cdr.decode_batch`),
+    any other one by itself, and one that is not CDR this codec reads through rclpy, as
+    :func:`~rpp_msgs_py.bag.read_bag` does. Rows end in read_bag's order (log time, then
+    file order: sorted at the end only if the bag's chunks overlap in time, else they come
+    so); a message a subclass rejects leaves no row."""
+
+    fields: tuple[str, ...] = ()
+    layout_of: Callable[[bytes], cdr.CdrLayout] = staticmethod(cdr.joint_state_layout)
+    message_type = "sensor_msgs/msg/JointState"
+
+    def __init__(self, topic: str, capacity: int, in_order: bool = True) -> None:
+        self.topic, self.n, self.capacity = topic, 0, max(int(capacity), 0)
+        self.t = np.empty(self.capacity)
+        # the log times, only to sort the rows when the batches do not come in log-time order
+        self.log_time = None if in_order else np.empty(self.capacity, dtype=np.int64)
+        self.valid = np.ones(self.capacity, dtype=bool)
+        self.columns: dict[str, np.ndarray | None] = dict.fromkeys(self.fields)
+        self.layouts: dict[int, cdr.CdrLayout] = {}
+        self.decoded_together = self.decoded_alone = 0
+
+    def _reserve(self, k: int) -> None:
+        if self.n + k <= self.capacity:
+            return
+        capacity = max(2 * self.capacity, self.n + k)
+
+        def grow(a: np.ndarray) -> np.ndarray:
+            b = np.empty((capacity,) + a.shape[1:], dtype=a.dtype)
+            b[:self.n] = a[:self.n]
+            return b
+
+        self.t, self.valid = grow(self.t), grow(self.valid)
+        self.log_time = None if self.log_time is None else grow(self.log_time)
+        self.valid[self.n:] = True
+        self.columns = {f: None if c is None else grow(c) for f, c in self.columns.items()}
+        self._grow_extra(grow)
+        self.capacity = capacity
+
+    def _grow_extra(self, grow: Callable[[np.ndarray], np.ndarray]) -> None:
+        pass
+
+    def add(self, batch: RawMessages) -> None:
+        """Decode one chunk's messages of the topic into the next rows."""
+        k = batch.starts.size
+        self._reserve(k)
+        rows = np.arange(self.n, self.n + k)
+        if self.log_time is not None:
+            self.log_time[rows] = batch.log_times
+        done = np.zeros(k, dtype=bool)
+        for size in np.unique(batch.sizes):
+            members = np.flatnonzero(batch.sizes == size)
+            layout = self.layouts.get(int(size))
+            if layout is not None:
+                matches, t, values = cdr.decode_batch(layout, batch.buffer, batch.starts[members])
+                if not matches.any():      # laid out otherwise from now on (e.g. other names)? Take a new sample.
+                    layout = None
+            if layout is None:
+                try:
+                    layout = self.layouts[int(size)] = self.layout_of(batch.data(int(members[0])))
+                except cdr.MessageError:
+                    continue
+                matches, t, values = cdr.decode_batch(layout, batch.buffer, batch.starts[members])
+            if matches.all():
+                self._store(rows[members], t, values, layout)
+            elif matches.any():
+                self._store(rows[members[matches]], t[matches],
+                            {f: None if v is None else v[matches] for f, v in values.items()}, layout)
+            done[members[matches]] = True
+            self.decoded_together += int(matches.sum())
+        for i in np.flatnonzero(~done):
+            data = batch.data(int(i))
+            self.decoded_alone += 1
+            try:
+                layout = self.layout_of(data)
+            except cdr.MessageError:
+                self._store_message(int(rows[i]), data)
+                continue
+            start = np.zeros(1, dtype=np.int64)
+            self._store(rows[i:i + 1], *cdr.decode_batch(layout, np.frombuffer(data, dtype=np.uint8), start)[1:],
+                        layout)
+        self.n += k
+
+    def _column(self, field: str, width: int) -> np.ndarray:
+        column = self.columns[field]
+        if column is None:
+            column = self.columns[field] = np.empty((self.capacity, width))
+        elif column.shape[1] != width:
+            raise ValueError(f"{self.topic}: {field} has {column.shape[1]} values in some messages and {width} "
+                             "in others")
+        return column
+
+    def _store(self, rows: np.ndarray, t: np.ndarray, values: dict[str, np.ndarray | None],
+               layout: cdr.CdrLayout) -> None:
+        self.t[rows] = t
+        for field in self.fields:
+            v = values[field]
+            assert v is not None          # JointState and wrench fields are never absent
+            self._column(field, v.shape[1])[rows] = v
+
+    def _store_message(self, row: int, data: bytes) -> None:
+        """A message the codec does not read (e.g. big-endian CDR): through rclpy."""
+        from rclpy.serialization import deserialize_message
+
+        from rpp_msgs_py.bag import message_class
+
+        msg = deserialize_message(data, message_class(self.message_type))
+        self.t[row] = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._store_object(row, msg)
+
+    def _store_object(self, row: int, msg: Any) -> None:
+        for field in self.fields:
+            values = np.array(list(getattr(msg, field)), dtype=float)
+            self._column(field, values.size)[row] = values
+
+    def result(self) -> dict[str, np.ndarray]:
+        """The signal's arrays (N x k, or N for t), in read_bag's order."""
+        n = self.n
+        order = None
+        if self.log_time is not None and n > 1 and (np.diff(self.log_time[:n]) < 0).any():
+            order = np.argsort(self.log_time[:n], kind="stable")
+        keep = self.valid[:n] if order is None else self.valid[:n][order]
+        every = bool(keep.all())
+
+        def final(a: np.ndarray | None) -> np.ndarray:
+            if a is None:
+                return np.empty((0, EMPTY_COLUMNS))
+            a = a[:n] if order is None else a[order]
+            if not every:
+                return a[keep]
+            return a if order is not None or n == len(a) else a.copy()
+
+        return {"t": final(self.t), **self._extra(final), **{f: final(c) for f, c in self.columns.items()}}
+
+    def _extra(self, final: Callable[[np.ndarray | None], np.ndarray]) -> dict[str, np.ndarray]:
+        return {}
+
+
+class _JointRows(_Rows):
+    """A JointState topic: t, position, velocity, effort (no check of the values, as before)."""
+
+    fields = ("position", "velocity", "effort")
+
+
+class _WrenchRows(_Rows):
+    """The contact wrench: t and force."""
+
+    fields = ("force",)
+    layout_of = staticmethod(cdr.wrench_stamped_layout)
+    message_type = "geometry_msgs/msg/WrenchStamped"
+
+    def _store_object(self, row: int, msg: Any) -> None:
+        f = msg.wrench.force
+        self._column("force", 3)[row] = (f.x, f.y, f.z)
+
+
+class _CartesianRows(_Rows):
+    """Cartesian references as published, each in its own frame: t, frame_id, x, xdot,
+    xddot (:func:`~rpp_msgs_py.convert.cartesian_arrays`: absent velocity or acceleration
+    is zero; a reference it rejects, e.g. without a point or not finite, has no row)."""
+
+    fields = ("x", "xdot", "xddot")
+    layout_of = staticmethod(cdr.cartesian_reference_layout)
+    message_type = "trajectory_msgs/msg/MultiDOFJointTrajectory"
+
+    def __init__(self, topic: str, capacity: int, in_order: bool = True) -> None:
+        super().__init__(topic, capacity, in_order)
+        self.frame = np.zeros(self.capacity, dtype=np.int32)
+        self.frame_names: dict[str, int] = {}
+
+    def _grow_extra(self, grow: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.frame = grow(self.frame)
+
+    def _frame_code(self, frame_id: str) -> int:
+        return self.frame_names.setdefault(frame_id, len(self.frame_names))
+
+    def _store(self, rows: np.ndarray, t: np.ndarray, values: dict[str, np.ndarray | None],
+               layout: cdr.CdrLayout) -> None:
+        arrays = {f: np.zeros((rows.size, 3)) if v is None else v for f, v in values.items()}
+        self.t[rows] = t
+        finite = np.ones(rows.size, dtype=bool)
+        for field in self.fields:
+            self._column(field, 3)[rows] = arrays[field]
+            finite &= np.isfinite(arrays[field]).all(axis=1)
+        self.valid[rows] = finite
+        self.frame[rows] = self._frame_code(layout.frame_id)
+
+    def _store_object(self, row: int, msg: Any) -> None:
+        try:
+            values = convert.cartesian_arrays(msg, msg.header.frame_id)
+        except convert.MessageError:
+            self.valid[row] = False
+            return
+        for field, v in zip(self.fields, values):
+            self._column(field, 3)[row] = v
+        self.frame[row] = self._frame_code(msg.header.frame_id)
+
+    def _extra(self, final: Callable[[np.ndarray | None], np.ndarray]) -> dict[str, np.ndarray]:
+        codes = final(self.frame)
+        names = list(self.frame_names)
+        if codes.size == 0:
+            return {"frame_id": np.empty(0, dtype="<U1")}
+        used = [names[c] for c in np.unique(codes)]
+        table = np.array(names, dtype=f"<U{max(1, max(len(s) for s in used))}")
+        return {"frame_id": table[codes]}
+
+
+_ROWS: dict[str, type[_Rows]] = {**dict.fromkeys(JOINT_SIGNALS.values(), _JointRows),
+                                 "cartesian_reference": _CartesianRows, "contact_wrench": _WrenchRows}
+
+
+def load_signals(bag: Path, keys: Iterable[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """The numeric topics of a run's bag as arrays, for the signal ``keys`` asked for (all
+    of :data:`SIGNAL_TOPICS` by default): for the JointState topics t (sim time of the
+    header stamp), position, velocity, effort (N x k); for the contact wrench t and force
+    (N x 3); for the Cartesian references t, frame_id, x, xdot, xddot (N x 3). A signal with
+    no message has N = 0 (and k = :data:`EMPTY_COLUMNS`).
+
+    Only the requested topics are read, chunk by chunk, straight from the CDR bytes into
+    arrays allocated once: time and memory follow what is asked, not the bag's length
+    times its topics. The values equal those of the message objects :func:`read_bag`
+    gives. A bag that cannot be read (cut short, or written over by another run) raises
+    RunError naming it; an unknown key, KeyError."""
+    wanted = list(SIGNAL_TOPICS) if keys is None else list(dict.fromkeys(keys))
+    unknown = [key for key in wanted if key not in SIGNAL_TOPICS]
+    if unknown:
+        raise KeyError(f"unknown signal {unknown[0]!r}: the signals are {', '.join(SIGNAL_TOPICS)}")
     try:
-        messages = read_bag(bag)
+        with RawBagReader(bag) as reader:
+            counts, in_order = reader.message_counts(), reader.chunks_in_time_order
+            rows = {key: _ROWS[key](SIGNAL_TOPICS[key], counts.get(SIGNAL_TOPICS[key], 0), in_order)
+                    for key in wanted}
+            by_topic = {r.topic: r for r in rows.values()}
+            for batch in reader.batches(list(by_topic)):
+                by_topic[batch.topic].add(batch)
+            return {key: r.result() for key, r in rows.items()}
     except Exception as exc:   # mcap, struct and decoding errors alike: the bag is the problem
         raise RunError(f"cannot read the bag {bag}: {type(exc).__name__}: {exc}") from exc
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for topic, key in JOINT_SIGNALS.items():
-        rows = [m for _, m in messages.get(topic, [])]
-        out[key] = {"t": _stamps(rows), **{f: np.array([list(getattr(r, f)) for r in rows], dtype=float)
-                                             for f in ("position", "velocity", "effort")}}
-    # Cartesian references as published, in whatever frame (a malformed one has no point to show)
-    frames, points = [], []
-    for _, m in messages.get(topics.CARTESIAN_REFERENCE_COMMAND, []):
+
+
+class RunSignals(Mapping[str, dict[str, np.ndarray]]):
+    """The signals of a run's bag (the keys of :data:`SIGNAL_TOPICS`), each read on first
+    access by :func:`load_signals` and kept: a run's result costs nothing until a signal
+    is used, and then only that signal. :meth:`load` reads several in one pass over the
+    bag; ``items()`` and ``values()`` read every one that is missing at once."""
+
+    def __init__(self, bag: str | Path, loaded: Mapping[str, dict[str, np.ndarray]] | None = None) -> None:
+        self.bag = Path(bag)
+        self._loaded: dict[str, dict[str, np.ndarray]] = dict(loaded or {})
+
+    def load(self, keys: Iterable[str] | None = None) -> "RunSignals":
+        """Read the signals ``keys`` (default: all) not read yet, in one pass; returns self."""
+        missing = [k for k in (SIGNAL_TOPICS if keys is None else keys) if k not in self._loaded]
+        if missing:
+            self._loaded.update(load_signals(self.bag, missing))
+        return self
+
+    @property
+    def loaded(self) -> list[str]:
+        """The keys read so far."""
+        return list(self._loaded)
+
+    def __getitem__(self, key: str) -> dict[str, np.ndarray]:
+        if key not in self._loaded:
+            if key not in SIGNAL_TOPICS:
+                raise KeyError(key)
+            self.load([key])
+        return self._loaded[key]
+
+    def __contains__(self, key: object) -> bool:
+        return key in SIGNAL_TOPICS
+
+    # identity, not Mapping's item by item comparison (which would read every signal)
+    __eq__ = object.__eq__
+    __hash__ = object.__hash__
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(SIGNAL_TOPICS)
+
+    def __len__(self) -> int:
+        return len(SIGNAL_TOPICS)
+
+    def items(self) -> Any:
+        return {key: self[key] for key in self.load()}.items()
+
+    def values(self) -> Any:
+        return {key: self[key] for key in self.load()}.values()
+
+    def __repr__(self) -> str:
+        return f"RunSignals({str(self.bag)!r}, loaded={self.loaded})"
+
+
+#: The signals of the runs returned and still held, to read before a harness deletes their bags.
+_HELD_SIGNALS: "weakref.WeakSet[RunSignals]" = weakref.WeakSet()
+
+
+def _run_signals(bag: Path) -> RunSignals:
+    """A finished run's signals, read on first use; a bag that cannot be read is a
+    RunError now, as when every signal was read at the end of the run."""
+    try:
+        RawBagReader(bag).close()
+    except Exception as exc:
+        raise RunError(f"cannot read the bag {bag}: {type(exc).__name__}: {exc}") from exc
+    signals = RunSignals(bag)
+    _HELD_SIGNALS.add(signals)
+    return signals
+
+
+def _load_signals_under(directory: Path) -> None:
+    """Read every signal not yet read of the results still held whose bag is in
+    ``directory`` (a harness's temporary directory, about to be deleted)."""
+    for signals in list(_HELD_SIGNALS):
+        if signals.bag.is_relative_to(directory) and signals.bag.exists():
+            signals.load()
+
+
+#: At most this many distinct error lines of the nodes are kept for a failure's message.
+MAX_ERROR_LINES = 50
+
+
+class _OutputTail:
+    """Drains a node process's output (stdout and stderr) in a thread, keeping the last
+    lines: a process logging throughout a long run never blocks on a full pipe, and the
+    harness holds a bounded tail, what a failure's message shows."""
+
+    def __init__(self, stream: Any, lines: int = 200) -> None:
+        self._lines: deque[str] = deque(maxlen=lines)
+        self._thread = threading.Thread(target=self._drain, args=(stream,), daemon=True)
+        self._thread.start()
+
+    def _drain(self, stream: Any) -> None:
         try:
-            points.append(convert.cartesian_arrays(m, m.header.frame_id))
-            frames.append(m)
-        except convert.MessageError:
-            continue
-    out["cartesian_reference"] = {"t": _stamps(frames), "frame_id": np.array([m.header.frame_id for m in frames]),
-                                  **{key: np.array([p[i] for p in points]).reshape(-1, 3)
-                                     for i, key in enumerate(("x", "xdot", "xddot"))}}
-    wrenches = [m for _, m in messages.get(topics.CONTACT_WRENCH, [])]
-    out["contact_wrench"] = {
-        "t": _stamps(wrenches),
-        "force": np.array([[r.wrench.force.x, r.wrench.force.y, r.wrench.force.z] for r in wrenches]).reshape(-1, 3),
-    }
-    return out
+            for line in stream:
+                self._lines.append(line)
+        except (OSError, ValueError):   # closed under us
+            pass
+
+    def text(self, wait: float = 2.0) -> str:
+        """The tail; after the process exited, once its output is all read (at most ``wait`` s)."""
+        self._thread.join(wait)
+        return "".join(self._lines)
 
 
 def node_specs(node: str) -> dict[str, ParamSpec]:
@@ -271,6 +596,15 @@ def default_timeout(scenario: Scenario, duration: float) -> float:
     return 60.0 + (2.0 if realtime else 20.0) * duration
 
 
+def _exit_reason(returncode: int) -> str:
+    """How a node process ended, in words (a negative return code is the signal that killed it)."""
+    if returncode < 0:
+        return f"was killed by {signal.Signals(-returncode).name}"
+    if returncode == 0:
+        return "stopped (exit code 0: SIGINT, SIGTERM or a shutdown from outside)"
+    return f"exited with code {returncode}"
+
+
 class LiveRun:
     """A run in progress. A probe node in the harness's context follows /clock and the
     simulator's status and owns the clients used to act on the graph."""
@@ -289,10 +623,15 @@ class LiveRun:
         self.probe = rclpy.create_node(f"rpp_harness_probe_{os.getpid()}", context=self.context)
         self.probe.create_subscription(String, topics.SIM_STATUS, self._on_status, topics.LATCHED_QOS)
         self.errors: list[str] = []      # what the nodes logged as errors: the why of a failed run
+        self._output: dict[str, _OutputTail] = {}     # the last lines each node process printed
         self.on_status: Callable[[dict[str, Any]], None] | None = None   # called with every status
         self.probe.create_subscription(Log, topics.ROSOUT, self._on_log, 100)
         self.executor.add_node(self.probe)
-        self.params_file = _params_file(scenario, duration, harness.workdir / f"{bag.stem}.params.yaml", processes, bag)
+        # The params file lives only until the nodes have read it (they parse it at start-up),
+        # so that not even a SIGKILL of this process leaves it behind once the run is stepping.
+        handle, name = tempfile.mkstemp(prefix=f"rpp_{bag.stem}_", suffix=".params.yaml")
+        os.close(handle)
+        self.params_file = _params_file(scenario, duration, Path(name), processes, bag)
         self._started = time.monotonic()
         try:
             self._start_nodes()
@@ -300,6 +639,8 @@ class LiveRun:
         except BaseException:
             self.close()
             raise
+        finally:
+            self.params_file.unlink(missing_ok=True)
 
     # --- start / stop ------------------------------------------------------------
     def _start_nodes(self) -> None:
@@ -309,7 +650,8 @@ class LiveRun:
             for name in names:
                 self.procs[name] = subprocess.Popen(
                     [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file", str(self.params_file)],
-                    env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                    env={**env, PARENT_VARIABLE: str(os.getpid())}, stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT, text=True)
             return
         from rpp_msgs_py.recorder_node import RecorderNode
         from rpp_sim.sim_node import SimNode
@@ -361,7 +703,10 @@ class LiveRun:
 
     def _on_log(self, msg: Log) -> None:
         if msg.level >= Log.ERROR and msg.name in self.scenario.nodes:
-            self.errors.append(f"{msg.name}: {msg.msg}")
+            line = f"{msg.name}: {msg.msg}"
+            # distinct lines only, and a few: a node logging an error every step of a long run costs nothing
+            if len(self.errors) < MAX_ERROR_LINES and line not in self.errors:
+                self.errors.append(line)
 
     def _failure(self, what: str) -> RunError:
         said = "".join(f"\n  {line}" for line in dict.fromkeys(self.errors))
@@ -373,14 +718,36 @@ class LiveRun:
 
     def _check_alive(self) -> None:
         for name, proc in self.procs.items():
+            tail = self._output.get(name)
+            if tail is None and proc.stdout is not None:
+                tail = self._output[name] = _OutputTail(proc.stdout)
             if proc.poll() is None:
                 continue
-            sim_ended_the_run = name == "rpp_sim" and (proc.returncode == 0 or self.finished)
-            if not sim_ended_the_run:
-                raise self._failure(f"node {name} exited with code {proc.returncode}:\n{proc.stdout.read()[-3000:]}")
+            if name == "rpp_sim" and not self.finished and proc.returncode == 0:
+                self._await_final_status()        # its last status may still be on its way
+            if name == "rpp_sim" and self.finished:
+                continue                          # the simulator ends the run
+            said = (tail.text() if tail is not None else "").strip()
+            reached = max(self.sim_time, float(self.status.get("t", 0.0)))    # (the last periodic status)
+            raise self._failure(f"node {name} {_exit_reason(proc.returncode)} before the run ended (sim time "
+                                f"{reached:.3f} s){self._bag_hint(name)}"
+                                + (f"; its last output:\n{said[-3000:]}" if said else ""))
         if time.monotonic() - self._started > self.timeout:
             raise RunError(f"run of '{self.scenario.name}' did not finish within {self.timeout:g} s wall time "
                            f"(sim time {self.sim_time:.3f} s, status {self.status})")
+
+    def _await_final_status(self, grace_s: float = 2.0) -> None:
+        deadline = time.monotonic() + grace_s
+        while not self.finished and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def _bag_hint(self, dead: str) -> str:
+        """What became of the bag when a node died: the recorder closes it unless it was killed."""
+        recorder = self.procs.get("rpp_recorder")
+        if dead == "rpp_recorder" and recorder is not None and recorder.returncode == -signal.SIGKILL:
+            fixed = self.bag.with_name(f"{self.bag.stem}.recovered.mcap")
+            return f"; the bag {self.bag} was not closed: 'rpp bag recover {self.bag} {fixed}' completes it"
+        return f"; the bag {self.bag} holds the run so far"
 
     def spin_until(self, predicate: Callable[[], bool]) -> None:
         """Spin the executor until ``predicate()`` holds, the run fails, or the timeout."""
@@ -442,7 +809,7 @@ class LiveRun:
                 self.executor.spin_once(timeout_sec=0.01)
             recorder.take_all()   # e.g. the controller's last error, published after the last command
         self.close()
-        return RunResult(self.scenario, self.bag, dict(self.status), wall, load_signals(self.bag))
+        return RunResult(self.scenario, self.bag, dict(self.status), wall, _run_signals(self.bag))
 
     def _wait_recorder_drained(self) -> None:
         self.executor.spin_once(timeout_sec=0.0)
@@ -494,12 +861,21 @@ class Harness:
         self._lease = DomainLease()
         self.domain_id = self._lease.acquire(domain_id)
         self.domain_leased, self.domain_exclusive = domain_id is None, self._lease.exclusive
-        self._tmp = tempfile.TemporaryDirectory(prefix="rpp_run_") if workdir is None else None
-        self.workdir = Path(workdir) if workdir is not None else Path(self._tmp.name)
-        self.workdir.mkdir(parents=True, exist_ok=True)
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self._workdir = Path(workdir) if workdir is not None else None
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=self.domain_id)
         self._runs = 0
+
+    @property
+    def workdir(self) -> Path:
+        """Where runs without a bag path write their bags: the directory given, else a
+        temporary one made on first use (so a run given its bag path leaves nothing behind)."""
+        if self._workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="rpp_run_")
+            self._workdir = Path(self._tmp.name)
+        self._workdir.mkdir(parents=True, exist_ok=True)
+        return self._workdir
 
     def start(self, scenario: Scenario, *, duration: float | None = None, bag: str | Path | None = None,
               processes: bool = False, timeout: float | None = None) -> LiveRun:
@@ -528,6 +904,7 @@ class Harness:
         self.context.try_shutdown()
         self._lease.release()
         if self._tmp is not None:
+            _load_signals_under(Path(self._tmp.name))    # results still held keep their signals
             self._tmp.cleanup()
 
     def __enter__(self) -> "Harness":

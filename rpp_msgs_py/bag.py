@@ -11,6 +11,9 @@ needs no rclpy; rclpy is imported lazily by :func:`read_bag` to deserialize.
   chunk (item 28).
 - :func:`recover` turns a file cut short by SIGKILL into a complete one.
 - :func:`read_bag` returns ``{topic: [(log_time_ns, message), ...]}``.
+- :class:`RawBagReader` gives the CDR bytes of chosen topics chunk by chunk as numpy
+  views, without a Python object per message: what reading a run back into arrays uses
+  (:func:`rpp_control.harness.load_signals`).
 - :func:`read_run_metadata` returns what ran: the scenario and every node's start-up
   parameters, stored as MCAP Metadata records next to ``rosbag2`` (mcap.md item 6
   allows them; each gets its MetadataIndex in the summary):
@@ -36,17 +39,21 @@ import os
 import re
 import struct
 import sys
+import zlib
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import IO, TYPE_CHECKING, Any, Iterator, Mapping, Sequence
 
 import yaml
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, DataEnd, Message, Metadata, Schema
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Metadata, MetadataIndex,
+                          Schema, Statistics, SummaryOffset)
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.writer import CompressionType, IndexType, Writer
 
 if TYPE_CHECKING:
     from rclpy.qos import QoSProfile
@@ -236,6 +243,175 @@ def _open_exclusively(path: Path) -> IO[bytes]:
     return os.fdopen(fd, "wb")
 
 
+# Message record header: opcode, record length, channel id, sequence, log time, publish time.
+_WRITE_MESSAGE = struct.Struct("<BQHIQQ")
+# Chunk record up to its records: opcode, record length, start and end time, uncompressed
+# size, uncompressed CRC, compression (an empty string: its length), records length.
+_WRITE_CHUNK = struct.Struct("<BQQQQIIQ")
+# MessageIndex record header: opcode, record length, channel id, entries' byte length.
+_WRITE_MESSAGE_INDEX = struct.Struct("<BQHI")
+_LITTLE_ENDIAN = sys.byteorder == "little"
+
+
+class _McapWriter:
+    """The MCAP records of a bag, written byte for byte as mcap's ``Writer`` writes them
+    with the options BagWriter used it with (chunked, uncompressed, chunk CRCs; message,
+    chunk and metadata indexes; statistics; schemas and channels repeated in the summary;
+    summary offsets if asked; no data-section CRC), but with a message path of one struct
+    pack and two appends: the Python writer builds a Message object and writes it field by
+    field, ~8 us a message, most of the recorder's own cost per message.
+
+    Schema and Channel records go into the open chunk (as mcap's Writer puts them); a chunk
+    is closed by :meth:`flush` only; everything but the open chunk is handed to the stream
+    at once. The records other than Message, Chunk and MessageIndex are mcap's own classes.
+    What stays in memory is the open chunk and one serialized ChunkIndex per chunk.
+    """
+
+    def __init__(self, stream: IO[bytes], *, summary_offsets: bool) -> None:
+        self._stream = stream
+        self._summary_offsets = summary_offsets
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._chunk = bytearray()                  # the open chunk's records
+        self._chunk_entries: dict[int, array] = {}   # channel id -> (log time, offset) pairs, first message first
+        self._chunk_messages = 0
+        self._chunk_indexes: list[bytes] = []      # serialized ChunkIndex records
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._channel_counts: dict[int, int] = {}  # first message first, as mcap's Statistics
+        self._message_count = 0
+        self._start_time = 0
+        self._end_time = 0
+
+    def start(self, profile: str, library: str) -> None:
+        """The magic and the Header record."""
+        self._stream.write(MCAP_MAGIC)
+        self._write_records(Header(profile, library))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """A Schema record into the open chunk; its id (1, 2, ...)."""
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas.append(schema)
+        self._chunk += _serialized(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str]) -> int:
+        """A Channel record into the open chunk; its id (1, 2, ...)."""
+        channel = Channel(id=len(self._channels) + 1, topic=topic, message_encoding=message_encoding,
+                          schema_id=schema_id, metadata=metadata)
+        self._channels.append(channel)
+        self._chunk += _serialized(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
+        """A Message record (sequence 0) into the open chunk."""
+        chunk = self._chunk
+        entries = self._chunk_entries.get(channel_id)
+        if entries is None:
+            entries = self._chunk_entries[channel_id] = array("Q")
+        entries.append(log_time)
+        entries.append(len(chunk))
+        chunk += _WRITE_MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel_id, 0, log_time, publish_time)
+        chunk += data
+        self._chunk_messages += 1
+        counts = self._channel_counts
+        counts[channel_id] = counts.get(channel_id, 0) + 1
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A Metadata record, written at once (before the open chunk), and its index."""
+        offset = self._stream.tell()
+        record = _serialized(Metadata(name=name, metadata=data))
+        self._stream.write(record)
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(record), name=name))
+
+    def flush(self) -> None:
+        """Close the open chunk if it has messages (else its records wait for the next
+        one), then flush the stream."""
+        self._close_chunk()
+        self._stream.flush()
+
+    def finish(self) -> None:
+        """The last chunk, DataEnd, the summary and the footer (the stream stays open)."""
+        self._close_chunk()
+        self._write_records(DataEnd(0))
+        summary_start = self._stream.tell()
+        summary = RecordBuilder()
+        offsets: list[SummaryOffset] = []
+        statistics = Statistics(
+            attachment_count=0, channel_count=len(self._channels), channel_message_counts=self._channel_counts,
+            chunk_count=len(self._chunk_indexes), message_count=self._message_count,
+            message_end_time=self._end_time, message_start_time=self._start_time,
+            metadata_count=len(self._metadata_indexes), schema_count=len(self._schemas))
+        for opcode, records in ((Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
+                                (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                                (Opcode.METADATA_INDEX, self._metadata_indexes)):
+            group_start = summary.count
+            for record in records:
+                if isinstance(record, bytes):
+                    summary.write(record)
+                else:
+                    record.write(summary)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
+                                         group_length=summary.count - group_start))
+        summary_offset_start = summary_start + summary.count if self._summary_offsets else 0
+        if self._summary_offsets:
+            for offset in offsets:
+                offset.write(summary)
+        data = summary.end()
+        footer_start = summary_start if data else 0
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, footer_start, summary_offset_start),
+                         zlib.crc32(data))
+        self._stream.write(data)
+        self._write_records(Footer(summary_start=footer_start, summary_offset_start=summary_offset_start,
+                                   summary_crc=crc))
+        self._stream.write(MCAP_MAGIC)
+
+    def _close_chunk(self) -> None:
+        """Write the open chunk and its MessageIndex records (one per channel in it)."""
+        if self._chunk_messages == 0:
+            return
+        records, entries = self._chunk, self._chunk_entries
+        start = min(min(pairs[0::2]) for pairs in entries.values())
+        end = max(max(pairs[0::2]) for pairs in entries.values())
+        size = len(records)
+        stream = self._stream
+        chunk_offset = stream.tell()
+        stream.write(_WRITE_CHUNK.pack(Opcode.CHUNK, 40 + size, start, end, size, zlib.crc32(records), 0, size))
+        stream.write(records)
+        index_start = chunk_offset + _WRITE_CHUNK.size + size
+        index_offsets: dict[int, int] = {}
+        position = index_start
+        for channel_id, pairs in entries.items():
+            if not _LITTLE_ENDIAN:
+                pairs.byteswap()
+            body = pairs.tobytes()
+            index_offsets[channel_id] = position
+            stream.write(_WRITE_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 6 + len(body), channel_id, len(body)))
+            stream.write(body)
+            position += _WRITE_MESSAGE_INDEX.size + len(body)
+        self._chunk_indexes.append(_serialized(ChunkIndex(
+            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset,
+            chunk_length=_WRITE_CHUNK.size + size, message_index_offsets=index_offsets,
+            message_index_length=position - index_start, compression="", compressed_size=size,
+            uncompressed_size=size)))
+        self._start_time = start if self._message_count == 0 else min(self._start_time, start)
+        self._end_time = max(self._end_time, end)
+        self._message_count += self._chunk_messages
+        self._chunk = bytearray()
+        self._chunk_entries = {}
+        self._chunk_messages = 0
+
+    def _write_records(self, *records: Any) -> None:
+        for record in records:
+            self._stream.write(_serialized(record))
+
+
+def _serialized(record: Any) -> bytes:
+    """One mcap record class instance as bytes."""
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
 class BagWriter:
     """Writes one rosbag2-compatible MCAP file from serialized CDR messages.
 
@@ -329,7 +505,8 @@ class BagWriter:
         ``publish_time_ns`` the send time, defaulting to ``log_time_ns`` (item 22).
         Raises ``ValueError`` on an unknown topic, non-CDR data or a time going back.
         """
-        self._check_open()
+        if self._closed:
+            self._check_open()
         entry = self._topics.get(topic)
         if entry is None:
             raise ValueError(f"topic {topic!r} was not added")
@@ -340,7 +517,7 @@ class BagWriter:
         publish = log_time_ns if publish_time_ns is None else publish_time_ns
         if self._chunk_bytes == 0:
             self._chunk_start_ns = log_time_ns
-        self._mcap.add_message(entry.channel_id, log_time_ns, bytes(data), publish, sequence=0)
+        self._mcap.add_message(entry.channel_id, log_time_ns, data, publish)
         entry.message_count += 1
         if self._message_count == 0:
             self._first_log_time_ns = log_time_ns
@@ -396,19 +573,12 @@ class BagWriter:
         self._file.close()
         self._closed = True
 
-    def _start_mcap(self, *, summary_offsets: bool) -> Writer:
-        """An mcap Writer on our file, started and flushed (items 1-2, 5)."""
-        writer = Writer(
-            self._file,
-            # Never closes chunks by itself: write() and flush() decide, so that
-            # every closed chunk is also handed to the OS.
-            chunk_size=sys.maxsize,
-            compression=CompressionType.NONE,  # rosbag2's default
-            # No attachments: the Python writer would add an empty attachment-index
-            # group, and item 6 wants summary offsets only for non-empty groups.
-            index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
-            use_summary_offsets=summary_offsets,
-        )
+    def _start_mcap(self, *, summary_offsets: bool) -> _McapWriter:
+        """The MCAP writer on our file, started and flushed (items 1-2, 5). It closes
+        chunks only when write() and flush() say, so that every closed chunk is also
+        handed to the OS; uncompressed (rosbag2's default); no attachment index group
+        (item 6 wants summary offsets only for non-empty groups)."""
+        writer = _McapWriter(self._file, summary_offsets=summary_offsets)
         writer.start(profile="ros2", library=self._library)
         self._file.flush()
         return writer
@@ -687,3 +857,223 @@ def read_parameter_changes(path: str | Path, node: str | None = None) -> list[Pa
             if values:
                 changes.append(ParameterChange(message.log_time, message.publish_time, event.node, values))
     return changes
+
+
+# --- raw messages chunk by chunk (reading a run back into arrays) ---------------------
+
+_CHUNK_HEADER = struct.Struct("<BQQQQI")   # opcode, length, start, end, uncompressed size, crc
+_MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")   # opcode, length, channel id, entries' byte length
+_OPCODE_CHUNK, _OPCODE_MESSAGE, _OPCODE_MESSAGE_INDEX = 0x06, 0x05, 0x07
+#: Bytes of a Message record before its data (opcode, length, channel, sequence, log and publish time).
+_MESSAGE_DATA_OFFSET = 31
+_FALLBACK_BATCH = 4096
+
+
+@dataclass(frozen=True)
+class RawMessages:
+    """Messages of one topic from one chunk, not deserialized and not copied: the chunk's
+    records (uint8) and per message where its data (CDR bytes) starts in them, its size,
+    its log time and its publish time (int64 arrays), in file order."""
+
+    topic: str
+    buffer: Any
+    starts: Any
+    sizes: Any
+    log_times: Any
+    publish_times: Any
+
+    def data(self, k: int) -> bytes:
+        """The CDR bytes of message ``k``."""
+        start = int(self.starts[k])
+        return self.buffer[start:start + int(self.sizes[k])].tobytes()
+
+
+class RawBagReader:
+    """The messages of chosen topics of a complete bag, chunk by chunk, as numpy views of
+    the chunk's bytes (:class:`RawMessages`): what reading a run back into arrays needs,
+    with memory bounded by a chunk whatever the bag's length, and time spent only on the
+    chunks and topics asked for. The chunk's MessageIndex records say where each message
+    is, so no record is parsed in Python (a bag without them is read through the mcap
+    reader instead, slower). Raises :class:`BagError` for a file that is not a complete bag.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._stream: IO[bytes] = open(self.path, "rb")
+        try:
+            self.summary = open_summary(self._stream, self.path)
+        except BaseException:
+            self._stream.close()
+            raise
+
+    @property
+    def topic_types(self) -> dict[str, str]:
+        """``{topic: type name}`` of every channel."""
+        schemas = self.summary.schemas
+        return {c.topic: (schemas[c.schema_id].name if c.schema_id in schemas else "")
+                for c in self.summary.channels.values()}
+
+    def message_counts(self) -> dict[str, int]:
+        """Messages per topic from the summary's statistics (every channel, zeros
+        included; channels of one topic summed). Empty if the bag has no statistics."""
+        stats = self.summary.statistics
+        if stats is None:
+            return {}
+        counts = dict.fromkeys((c.topic for c in self.summary.channels.values()), 0)
+        for channel_id, n in stats.channel_message_counts.items():
+            channel = self.summary.channels.get(channel_id)
+            if channel is not None:
+                counts[channel.topic] += n
+        return counts
+
+    @property
+    def chunks_in_time_order(self) -> bool:
+        """Whether the bag's chunks, in file order, span successive log times (each starts
+        no earlier than the one before ends), as every chunk our writer makes: then
+        :meth:`batches` come in read_bag's log-time order, else a stable sort of all of
+        them by log time gives it."""
+        chunks = sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        return bool(chunks) and all(b.message_start_time >= a.message_end_time for a, b in zip(chunks, chunks[1:]))
+
+    def batches(self, topics: Sequence[str]) -> Iterator[RawMessages]:
+        """The messages of ``topics``, a chunk at a time in file order (one RawMessages per
+        topic and chunk), each chunk's in log-time order (ties in file order, as read_bag
+        orders them); a bag without chunk indexes gives its messages in file order."""
+        import numpy as np
+
+        wanted = {cid: c.topic for cid, c in self.summary.channels.items() if c.topic in set(topics)}
+        if not wanted:
+            return
+        chunks = sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        if not chunks:
+            yield from self._fallback(wanted)
+            return
+        for index in chunks:
+            indexed = index.message_index_length > 0
+            if indexed and not wanted.keys() & index.message_index_offsets.keys():
+                continue
+            self._stream.seek(index.chunk_start_offset)
+            block = self._stream.read(index.chunk_length + index.message_index_length)
+            if len(block) < index.chunk_length + index.message_index_length:
+                raise BagError(f"{self.path}: chunk at {index.chunk_start_offset} is cut short")
+            records = np.frombuffer(self._chunk_records(block, index.chunk_start_offset), dtype=np.uint8)
+            if indexed:
+                located = self._indexed(block, index, wanted)
+            else:
+                located = self._scanned(records, wanted)
+            for channel_id, (offsets, log_times) in located.items():
+                if offsets.size == 0:
+                    continue
+                if offsets.size > 1 and not (np.diff(offsets) > 0).all():
+                    order = np.argsort(offsets, kind="stable")
+                    offsets, log_times = offsets[order], log_times[order]
+                if offsets.size > 1 and (np.diff(log_times) < 0).any():
+                    order = np.argsort(log_times, kind="stable")
+                    offsets, log_times = offsets[order], log_times[order]
+                if offsets.min() < 0 or offsets.max() + _MESSAGE_DATA_OFFSET > records.size:
+                    raise BagError(f"{self.path}: the message index of the chunk at {index.chunk_start_offset} "
+                                   "points outside it")
+                head = records[offsets[:, None] + np.arange(_MESSAGE_DATA_OFFSET)]
+                if (head[:, 0] != _OPCODE_MESSAGE).any() or (
+                        np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0] != channel_id).any():
+                    raise BagError(f"{self.path}: the message index of the chunk at {index.chunk_start_offset} "
+                                   "does not point at its channel's messages")
+                lengths = np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0].astype(np.int64)
+                starts = offsets + _MESSAGE_DATA_OFFSET
+                sizes = lengths - (_MESSAGE_DATA_OFFSET - 9)
+                if (sizes < 0).any() or (starts + sizes > records.size).any():
+                    raise BagError(f"{self.path}: a message of the chunk at {index.chunk_start_offset} overruns it")
+                publish_times = np.ascontiguousarray(head[:, 23:31]).view("<u8")[:, 0].astype(np.int64)
+                yield RawMessages(wanted[channel_id], records, starts, sizes, log_times, publish_times)
+
+    def _chunk_records(self, block: bytes, at: int) -> bytes:
+        """The uncompressed records of the Chunk record at the start of ``block``."""
+        opcode, _, _, _, uncompressed_size, _ = _CHUNK_HEADER.unpack_from(block, 0)
+        if opcode != _OPCODE_CHUNK:
+            raise BagError(f"{self.path}: no chunk at offset {at} where the chunk index says")
+        pos = _CHUNK_HEADER.size
+        (name_length,) = struct.unpack_from("<I", block, pos)
+        compression = block[pos + 4:pos + 4 + name_length].decode()
+        pos += 4 + name_length
+        (length,) = struct.unpack_from("<Q", block, pos)
+        data = block[pos + 8:pos + 8 + length]
+        if compression == "":
+            return data
+        if compression == "zstd":
+            import zstandard
+
+            return zstandard.decompress(data, uncompressed_size)
+        if compression == "lz4":
+            import lz4.frame
+
+            return lz4.frame.decompress(data)
+        raise BagError(f"{self.path}: unsupported chunk compression {compression!r}")
+
+    def _indexed(self, block: bytes, index: Any, wanted: Mapping[int, str]) -> dict[int, tuple[Any, Any]]:
+        """(offsets in the records, log times) of the wanted channels' messages, from the
+        MessageIndex records that follow the chunk."""
+        import numpy as np
+
+        out = {}
+        for channel_id, offset in index.message_index_offsets.items():
+            if channel_id not in wanted:
+                continue
+            at = offset - index.chunk_start_offset
+            opcode, _, channel, size = _MESSAGE_INDEX_HEADER.unpack_from(block, at)
+            if opcode != _OPCODE_MESSAGE_INDEX or channel != channel_id or size % 16:
+                raise BagError(f"{self.path}: bad message index for channel {channel_id} at offset {offset}")
+            entries = np.frombuffer(block, dtype="<u8", count=size // 8, offset=at + _MESSAGE_INDEX_HEADER.size)
+            entries = entries.reshape(-1, 2).astype(np.int64)
+            out[channel_id] = (entries[:, 1].copy(), entries[:, 0].copy())
+        return out
+
+    @staticmethod
+    def _scanned(records: Any, wanted: Mapping[int, str]) -> dict[int, tuple[Any, Any]]:
+        """The same, for a chunk without message indexes: its records walked one by one."""
+        import numpy as np
+
+        found: dict[int, tuple[list[int], list[int]]] = {cid: ([], []) for cid in wanted}
+        raw, pos = records.tobytes(), 0
+        while pos + 9 <= len(raw):
+            opcode, length = struct.unpack_from("<BQ", raw, pos)
+            if opcode == _OPCODE_MESSAGE:
+                channel_id, _, log_time = struct.unpack_from("<HIQ", raw, pos + 9)
+                if channel_id in found:
+                    found[channel_id][0].append(pos)
+                    found[channel_id][1].append(log_time)
+            pos += 9 + length
+        return {cid: (np.array(o, dtype=np.int64), np.array(t, dtype=np.int64)) for cid, (o, t) in found.items()}
+
+    def _fallback(self, wanted: Mapping[int, str]) -> Iterator[RawMessages]:
+        """A bag without chunk indexes: the mcap reader's messages, packed in batches."""
+        import numpy as np
+
+        self._stream.seek(0)
+        pending: dict[str, list[Message]] = {}
+
+        def pack(topic: str, messages: list[Message]) -> RawMessages:
+            sizes = np.array([len(m.data) for m in messages], dtype=np.int64)
+            starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
+            buffer = np.frombuffer(b"".join(m.data for m in messages), dtype=np.uint8)
+            return RawMessages(topic, buffer, starts, sizes, np.array([m.log_time for m in messages], dtype=np.int64),
+                               np.array([m.publish_time for m in messages], dtype=np.int64))
+
+        for _, channel, message in make_reader(self._stream).iter_messages(topics=sorted(set(wanted.values())),
+                                                                           log_time_order=False):
+            batch = pending.setdefault(channel.topic, [])
+            batch.append(message)
+            if len(batch) >= _FALLBACK_BATCH:
+                yield pack(channel.topic, batch)
+                pending[channel.topic] = []
+        for topic, batch in pending.items():
+            if batch:
+                yield pack(topic, batch)
+
+    def close(self) -> None:
+        self._stream.close()
+
+    def __enter__(self) -> RawBagReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from bisect import bisect_right
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -106,22 +105,55 @@ def _value_text(value: Any) -> str:
 
 def _effective_sim_times(path: Path, changes: list[ParameterChange]) -> list[float | None]:
     """For each controller change, the sim time (stamp) of the first command sent after it:
-    when it took effect (None: no command after it)."""
-    from .cdr import decode_joint_state
-    from .convert import MessageError
+    when it took effect (None: no command after it). The commands are read chunk by chunk
+    and only their stamps decoded; for each gap between two change times only the first
+    command sent in it is kept, so memory does not grow with the run's length."""
+    import numpy as np
 
-    sent: list[tuple[int, int]] = []
-    with open(path, "rb") as stream:
-        for _, _, message in make_reader(stream).iter_messages(topics=["/rpp/effort_command"], log_time_order=False):
-            try:
-                sent.append((message.publish_time, decode_joint_state(message.data).stamp_ns))
-            except MessageError:
-                continue
-    sent.sort()
-    out: list[float | None] = []
-    for change in changes:
-        k = bisect_right(sent, (change.publish_time, 1 << 63))
-        out.append(sent[k][1] * 1e-9 if k < len(sent) else None)
+    from .bag import RawBagReader
+    from .cdr import MessageError, decode_joint_state, joint_state_layout, layout_matches, stamps_ns
+
+    order = sorted(range(len(changes)), key=lambda k: changes[k].publish_time)
+    times = np.array([changes[k].publish_time for k in order], dtype=np.int64)
+    # first[b]: the first (publish time, stamp) of the commands sent after exactly b changes (times < it)
+    first: list[tuple[int, int] | None] = [None] * (len(changes) + 1)
+    layouts: dict[int, Any] = {}
+    with RawBagReader(path) as reader:
+        for batch in reader.batches(["/rpp/effort_command"]):
+            readable = np.zeros(batch.starts.size, dtype=bool)
+            stamps = np.zeros(batch.starts.size, dtype=np.int64)
+            stamped = batch.sizes >= 12                  # (shorter: malformed, no stamp to read)
+            stamps[stamped] = stamps_ns(batch.buffer, batch.starts[stamped])
+            for size in np.unique(batch.sizes):
+                members = np.flatnonzero(batch.sizes == size)
+                layout = layouts.get(int(size))
+                if layout is None:
+                    try:
+                        layout = layouts[int(size)] = joint_state_layout(batch.data(int(members[0])))
+                    except MessageError:
+                        continue
+                readable[members] = layout_matches(layout, batch.buffer, batch.starts[members])
+            for i in np.flatnonzero(~readable):      # laid out otherwise: decoded alone, skipped if malformed
+                try:
+                    stamps[i] = decode_joint_state(batch.data(int(i))).stamp_ns
+                    readable[i] = True
+                except MessageError:
+                    continue
+            sent, stamps = batch.publish_times[readable], stamps[readable]
+            gaps = np.searchsorted(times, sent, side="left")
+            for gap in np.unique(gaps):
+                inside = np.flatnonzero(gaps == gap)
+                k = inside[np.lexsort((stamps[inside], sent[inside]))[0]]
+                candidate, known = (int(sent[k]), int(stamps[k])), first[gap]
+                if known is None or candidate < known:
+                    first[gap] = candidate
+    out: list[float | None] = [None] * len(changes)
+    best: tuple[int, int] | None = None
+    for j in range(len(changes) - 1, -1, -1):      # change j (in time order) took effect with the first after it
+        after = first[j + 1]
+        if after is not None and (best is None or after < best):
+            best = after
+        out[order[j]] = best[1] * 1e-9 if best is not None else None
     return out
 
 

@@ -8,6 +8,11 @@ message, converting it to C and serializing it costs more than the arithmetic of
 rmw_fastrtps writes (XCDR1, little endian, ``00 01 00 00`` encapsulation; primitives
 aligned to their size from the start of the payload); ``test_cdr`` checks both
 directions against rclpy's own ``serialize_message``/``deserialize_message``.
+
+Reading a bag back, thousands of messages share one layout: :class:`CdrLayout` (from one
+sample, by :func:`joint_state_layout`, :func:`wrench_stamped_layout` or
+:func:`cartesian_reference_layout`) and :func:`decode_batch` read them all at once with
+numpy, straight from a chunk's bytes (``test_readback`` checks them against rclpy).
 """
 
 from __future__ import annotations
@@ -180,3 +185,200 @@ def decode_joint_state(data: bytes) -> JointStateData:
     except UnicodeDecodeError as exc:
         raise MessageError(f"JointState string is not UTF-8: {exc}") from None
     return JointStateData(sec * 1_000_000_000 + nanosec, frame_id, tuple(names), *arrays)
+
+
+class WrenchStampedData(NamedTuple):
+    """A decoded WrenchStamped: the stamp in ns, the frame, force and torque (3 values each)."""
+
+    stamp_ns: int
+    frame_id: str
+    force: np.ndarray
+    torque: np.ndarray
+
+
+def decode_wrench_stamped(data: bytes) -> WrenchStampedData:
+    """Parse CDR bytes of a WrenchStamped (the inverse of :class:`WrenchStampedCodec`);
+    MessageError says what is wrong with them."""
+    if data[:2] != ENCAPSULATION_CDR_LE[:2]:
+        raise MessageError(f"not a little-endian CDR WrenchStamped (encapsulation {bytes(data[:4]).hex()})")
+    payload = memoryview(data)[4:]
+    try:
+        sec, nanosec = _STAMP.unpack_from(payload, 0)
+        frame_id, offset = _read_string(payload, 8)
+        offset += -offset % 8
+        values = np.array(_WRENCH.unpack_from(payload, offset))
+    except struct.error as exc:
+        raise MessageError(f"truncated WrenchStamped ({len(data)} bytes): {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MessageError(f"WrenchStamped string is not UTF-8: {exc}") from None
+    return WrenchStampedData(sec * 1_000_000_000 + nanosec, frame_id, values[:3], values[3:])
+
+
+# --- many messages of one layout at once (reading a bag back) -------------------------
+
+class CdrLayout(NamedTuple):
+    """Where the values are in CDR messages laid out like one sample message (what a bag
+    of a run holds by the thousand: the same frame, names and sizes, message after message).
+
+    ``size``: the message length in bytes. ``keep``/``expected``: the bytes that fix the
+    layout (encapsulation, strings, sequence lengths; not the padding, which rclpy leaves
+    uninitialised) and their values in the sample: a message of this size whose bytes
+    there are these has the sample's layout. ``fields``: per field, the byte offset of its
+    first float64 and their count (count 0: empty in the sample; None: absent, e.g. a
+    Cartesian reference without velocity). The stamp is always bytes 4-12.
+    ``frame_id``: the header's frame."""
+
+    size: int
+    keep: np.ndarray
+    expected: np.ndarray
+    fields: dict[str, tuple[int, int] | None]
+    frame_id: str
+
+
+class _Walker:
+    """Walks one CDR message, recording the structural bytes (see :class:`CdrLayout`)."""
+
+    def __init__(self, data: bytes, what: str) -> None:
+        if data[:2] != ENCAPSULATION_CDR_LE[:2]:
+            raise MessageError(f"not a little-endian CDR {what} (encapsulation {bytes(data[:4]).hex()})")
+        self.data, self.what, self.pos = memoryview(data), what, 4
+        self.keep: list[tuple[int, int]] = [(0, 2)]
+
+    def _need(self, n: int) -> None:
+        if self.pos + n > len(self.data):
+            raise MessageError(f"truncated {self.what} ({len(self.data)} bytes): {n} bytes needed at byte {self.pos}")
+
+    def align(self, n: int) -> None:
+        self.pos += -(self.pos - 4) % n
+
+    def stamp(self) -> None:
+        self._need(8)
+        self.pos += 8                      # a value, not structure
+
+    def skip(self, n: int, alignment: int) -> None:
+        """Skip ``n`` bytes of values (e.g. a Duration), aligned first."""
+        self.align(alignment)
+        self._need(n)
+        self.pos += n
+
+    def u32(self) -> int:
+        self.align(4)
+        self._need(4)
+        (value,) = _U32.unpack_from(self.data, self.pos)
+        self.keep.append((self.pos, self.pos + 4))
+        self.pos += 4
+        return value
+
+    def string(self) -> str:
+        length = self.u32()
+        if length < 1:
+            raise MessageError(f"string of length 0 at byte {self.pos - 4}")
+        self._need(length)
+        self.keep.append((self.pos, self.pos + length))
+        try:
+            text = str(self.data[self.pos:self.pos + length - 1], "utf-8")
+        except UnicodeDecodeError as exc:
+            raise MessageError(f"{self.what} string is not UTF-8: {exc}") from None
+        self.pos += length
+        return text
+
+    def doubles(self, count: int) -> tuple[int, int]:
+        """(offset, count) of ``count`` float64 here (aligned to 8 unless there are none)."""
+        if count == 0:
+            return self.pos, 0
+        self.align(8)
+        self._need(8 * count)
+        start = self.pos
+        self.pos += 8 * count
+        return start, count
+
+    def layout(self, fields: dict[str, tuple[int, int] | None], frame_id: str) -> CdrLayout:
+        keep = np.concatenate([np.arange(a, b) for a, b in self.keep]).astype(np.intp)
+        expected = np.frombuffer(self.data, dtype=np.uint8)[keep].copy()
+        return CdrLayout(len(self.data), keep, expected, fields, frame_id)
+
+
+def joint_state_layout(data: bytes) -> CdrLayout:
+    """The :class:`CdrLayout` of a sensor_msgs/JointState: fields position, velocity,
+    effort. MessageError if the bytes are not a JointState."""
+    walk = _Walker(data, "JointState")
+    walk.stamp()
+    frame_id = walk.string()
+    count = walk.u32()
+    if 8 * count > len(data):
+        raise MessageError(f"{count} joint names cannot fit in {len(data)} bytes")
+    for _ in range(count):
+        walk.string()
+    fields: dict[str, tuple[int, int] | None] = {f: walk.doubles(walk.u32()) for f in _FIELDS}
+    return walk.layout(fields, frame_id)
+
+
+def wrench_stamped_layout(data: bytes) -> CdrLayout:
+    """The :class:`CdrLayout` of a geometry_msgs/WrenchStamped: fields force, torque."""
+    walk = _Walker(data, "WrenchStamped")
+    walk.stamp()
+    frame_id = walk.string()
+    force = walk.doubles(3)
+    torque = walk.doubles(3)
+    return walk.layout({"force": force, "torque": torque}, frame_id)
+
+
+def cartesian_reference_layout(data: bytes) -> CdrLayout:
+    """The :class:`CdrLayout` of a trajectory_msgs/MultiDOFJointTrajectory read as a
+    Cartesian reference (:func:`rpp_msgs_py.convert.cartesian_arrays`): fields x (the
+    first point's first translation), xdot and xddot (its first twist's linear part; None
+    when it has none, i.e. zero). MessageError if it has no point with a transform."""
+    walk = _Walker(data, "MultiDOFJointTrajectory")
+    walk.stamp()
+    frame_id = walk.string()
+    for _ in range(walk.u32()):                       # joint_names
+        walk.string()
+    fields: dict[str, tuple[int, int] | None] = {}
+    for k in range(walk.u32()):                       # points
+        transforms = walk.u32()
+        offset, _ = walk.doubles(7 * transforms)      # Transform: translation (3), rotation (4)
+        twists = []
+        for _ in range(2):                            # velocities, accelerations: Twist (linear 3, angular 3)
+            n = walk.u32()
+            start, _ = walk.doubles(6 * n)
+            twists.append((start, 3) if n else None)
+        walk.skip(8, 4)                               # time_from_start
+        if k == 0 and transforms:
+            fields = {"x": (offset, 3), "xdot": twists[0], "xddot": twists[1]}
+    if not fields:
+        raise MessageError("no point with a transform")
+    return walk.layout(fields, frame_id)
+
+
+def decode_batch(layout: CdrLayout, buffer: np.ndarray, starts: np.ndarray) -> tuple[
+        np.ndarray, np.ndarray, dict[str, np.ndarray | None]]:
+    """Many messages of ``layout.size`` bytes at ``starts`` in ``buffer`` (uint8) at once:
+    which have the layout (bool per message), the stamp in s (``sec + 1e-9 * nanosec``,
+    float64, as the message classes' fields give it), and per field an n x count float64
+    array (None: absent). Rows of messages without the layout are meaningless."""
+    rows = buffer[starts[:, None] + np.arange(layout.size)]
+    matches = (rows[:, layout.keep] == layout.expected).all(axis=1)
+    sec = np.ascontiguousarray(rows[:, 4:8]).view("<i4")[:, 0].astype(np.float64)
+    nanosec = np.ascontiguousarray(rows[:, 8:12]).view("<u4")[:, 0].astype(np.float64)
+    values: dict[str, np.ndarray | None] = {}
+    for name, where in layout.fields.items():
+        if where is None:
+            values[name] = None
+            continue
+        offset, count = where
+        values[name] = np.ascontiguousarray(rows[:, offset:offset + 8 * count]).view("<f8")
+    return matches, sec + 1e-9 * nanosec, values
+
+
+def layout_matches(layout: CdrLayout, buffer: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Which of the messages of ``layout.size`` bytes at ``starts`` in ``buffer`` have the layout."""
+    return (buffer[starts[:, None] + layout.keep] == layout.expected).all(axis=1)
+
+
+def stamps_ns(buffer: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """The header stamps (ns, int64) of the CDR messages at ``starts`` in ``buffer``:
+    bytes 4-12 of any message that starts with a std_msgs/Header, little endian."""
+    raw = buffer[starts[:, None] + np.arange(4, 12)]
+    sec = raw[:, :4].copy().view("<i4")[:, 0].astype(np.int64)
+    nanosec = raw[:, 4:].copy().view("<u4")[:, 0].astype(np.int64)
+    return sec * 1_000_000_000 + nanosec

@@ -62,6 +62,30 @@ def configure_middleware() -> None:
     os.environ.setdefault(PROFILES_VARIABLE, str(FASTDDS_PROFILES))
     if not getattr(sys.excepthook, "_rpp_startup_errors", False):
         sys.excepthook = _one_line_startup_errors(sys.excepthook)
+    stop_with_parent()
+
+
+#: Set by the harness for the node processes it starts: the pid they must not outlive.
+PARENT_VARIABLE = "RPP_STOP_WITH_PARENT"
+
+
+def stop_with_parent() -> None:
+    """A node started by the harness (``RPP_STOP_WITH_PARENT`` = its pid) gets SIGINT when
+    that process dies, however it dies (SIGKILL included): it stops as on Ctrl-C, the
+    recorder closing its bag, and no node outlives its run. Linux's PR_SET_PDEATHSIG;
+    elsewhere, or when the variable is unset, nothing changes."""
+    parent = os.environ.pop(PARENT_VARIABLE, "")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import ctypes.util
+    import signal
+
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    pr_set_pdeathsig = 1
+    libc.prctl(pr_set_pdeathsig, int(signal.SIGINT), 0, 0, 0)
+    if os.getppid() != int(parent):          # it died before the setting took effect
+        os.kill(os.getpid(), signal.SIGINT)
 
 
 def startup_error_message(exc: BaseException) -> str | None:

@@ -64,6 +64,10 @@ SUBSCRIPTION_DEPTH = 1000
 PERIOD_RANGE_S = (0.01, 60.0)
 #: How often the recorder process takes what its subscriptions have queued.
 POLL_PERIOD_S = 0.01
+#: How often the recorder process gives its timers, services and clients a standard executor
+#: turn (at most; ~0.2 ms each, rebuilding rclpy's wait set from every entity of the node):
+#: the latency of its parameter services and of the answers to its parameter requests.
+STANDARD_TURN_PERIOD_S = 0.05
 CHUNK_SIZE_RANGE = (1024, 1 << 30)
 #: How often the graph is searched for new nodes (their parameters are recorded), at most.
 NODE_DISCOVERY_PERIOD_S = 0.1
@@ -424,15 +428,24 @@ class RecorderNode(Node):
             return sum(self._take_queued(topic) for topic in list(self._subscriptions_by_topic))
 
     def _take_queued(self, topic: str) -> int:
-        """Take and write what is queued on ``topic``'s subscription. The caller holds the lock."""
+        """Take and write what is queued on ``topic``'s subscription (as :meth:`_write`
+        does, inlined: this loop is the recorder's cost per message). The caller holds the lock."""
         sub, taken = self._subscriptions_by_topic[topic], 0
-        while taken < SUBSCRIPTION_DEPTH:
-            with sub.handle:
-                message = sub.handle.take_message(sub.msg_type, sub.raw)
-            if message is None:
-                break
-            self._write(topic, *message)
-            taken += 1
+        write, msg_type = self._bag.write, sub.msg_type
+        handle = sub.handle
+        with handle:
+            take = handle.take_message
+            while taken < SUBSCRIPTION_DEPTH:
+                message = take(msg_type, True)
+                if message is None:
+                    break
+                data, info = message
+                log_time = info.get("received_timestamp") or time.time_ns()
+                if log_time < self._last_log_time_ns:
+                    log_time = self._last_log_time_ns
+                self._last_log_time_ns = log_time
+                write(topic, data, log_time_ns=log_time, publish_time_ns=info.get("source_timestamp") or log_time)
+                taken += 1
         return taken
 
     def _write(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
@@ -488,11 +501,16 @@ def main(args: list[str] | None = None) -> None:
     executor.add_node(recorder)
     try:
         # Poll rather than wake per message: every POLL_PERIOD_S take what is queued
-        # (depth 1000 holds far more), then serve timers and services once. At 1 kHz
-        # this costs the recorder ~100 executor turns a second instead of thousands.
+        # (depth 1000 holds far more), and every STANDARD_TURN_PERIOD_S serve timers and
+        # services once. At 1 kHz this costs the recorder ~100 wake-ups and 20 executor
+        # turns a second instead of thousands.
+        next_turn = 0.0
         while not stop.is_set():
             recorder.take_all()
-            executor.spin_once(timeout_sec=0.0)
+            now = time.monotonic()
+            if now >= next_turn:
+                next_turn = now + STANDARD_TURN_PERIOD_S
+                executor.spin_once(timeout_sec=0.0)
             stop.wait(POLL_PERIOD_S)
         finish_parameter_requests(executor, recorder)
         drain(executor, recorder)

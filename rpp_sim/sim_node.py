@@ -20,13 +20,36 @@ Stepping modes (parameter ``mode``, read-only):
   answer comes within ``command_timeout`` wall seconds the run stops with an error
   naming the topic and the state it waited for. A malformed command is dropped with
   the reason and that step runs the safe behaviour, so the simulation keeps stepping.
-- ``realtime``: steps on a wall timer with the last valid command; a malformed one is
-  dropped and changes nothing (the last valid one stays in force). A command is taken
+- ``realtime``: steps at absolute deadlines t0 + k dt of wall time (``time.monotonic``;
+  t0 when state 0 goes out, again at a resume) with the last valid command; a malformed
+  one is dropped and changes nothing (the last valid one stays in force). A command is taken
   only if it answers a recent state: stamped at most ``command_timeout`` (in sim time)
   before the newest state and not after it (a command from before a reset is later than
   the state); else it is ignored as stale (counted). When the command in force is older
   than ``command_timeout`` (wall time since it came, or sim time since the state it
   answers) the safe behaviour applies (with a warning), never a stale torque.
+
+Real-time loop (the process's ``main``): the executor is spun (callbacks, services,
+timers; the command on the :class:`~rpp_msgs_py.executor.StreamExecutor`'s lane) until
+``realtime.poll_window`` before the next deadline; then, unless the command answering the
+newest state is already in, the lane is polled for it; the step goes out at the deadline
+(busy wait for the last stretch); the periodic work (supervision, status, diagnostics) runs
+in the slack right after a step, one task a step, not on timers that could fire just before a
+deadline; warnings bypass rclpy's logger's ~1 ms search for its caller. A step taken more than
+``realtime.late_tolerance`` dt
+after its deadline is *late*; one taken a whole dt or more after it has *missed* that
+deadline and any others it passed: they are skipped, counted (``missed_deadlines``), and the
+step belongs to the latest deadline passed. So the grid never drifts and the simulator never
+bursts through back-to-back steps to catch up (which would apply one command to several
+states); sim time lags wall time by ``missed_deadlines`` dt instead. A step is *fresh* when it
+applies the command answering the state it starts from; every other one is stale
+(``stale_command_steps``: an older command, or the safe behaviour for lack of one). The
+step period (between consecutive steps; not across a pause) is kept in a histogram of dt/1000
+bins up to 10 dt: median and p99 at that resolution, the max exactly. Optionally the process
+is placed (``realtime.cpus``: CPU affinity), prioritised (``realtime.priority``: SCHED_FIFO;
+``realtime.nice``), which needs CAP_SYS_NICE for a priority or a negative nice: without it a
+warning says so and the run goes on. A node spun by another executor (in-process runs, tests)
+steps on a ``dt`` timer instead, re-armed at t0, with the same accounting.
 
 A run of ``duration`` = N dt steps publishes N + 1 states, t = 0 ... duration: the last
 one, the state the run ends in, is answered by the controller (in lockstep the run is
@@ -48,28 +71,42 @@ exception in a callback (logged once, with its traceback).
 
 Status: ``/rpp/sim/status`` (latched JSON: status, steps, t, dropped_commands, reason,
 saturated_steps, stale_command_steps, stale_commands, safe_behavior_steps,
-real_time_factor) on every change of state and at ``status_rate`` (wall Hz) meanwhile;
-``/diagnostics`` (diagnostic_msgs/DiagnosticArray, one status "rpp_sim: simulation",
+real_time_factor; in real time also fresh_command_steps, fresh_fraction, late_steps,
+missed_deadlines, step_period_median, step_period_p99, step_period_max, step_lateness_max,
+in seconds, since the node started) on every change of state and at ``status_rate`` (wall Hz)
+meanwhile; ``/diagnostics`` (diagnostic_msgs/DiagnosticArray, one status "rpp_sim: simulation",
 hardware_id "rpp") every ``diagnostic_period`` wall seconds and on every change of state:
 OK while running cleanly, WARN when commands were dropped, ignored as stale or saturated,
-or the safe behaviour ran, since the last report, ERROR once failed.
+or the safe behaviour ran, since the last report (in real time also: fresh steps below
+``realtime.warn_fresh_fraction``, more than 1 % of the step periods above
+``realtime.warn_period_p99`` dt, or missed deadlines), ERROR once failed.
+
+SIGINT and SIGTERM stop the process's loop at its next turn (within 0.1 s): the node is
+destroyed and rclpy shut down from the main thread, exit code 0. rclpy's own signal handlers
+are not installed: they shut the context down from another thread at any moment, under a
+publish or a wait set being built, which made real-time runs end with an RCLError traceback
+(or, rarely, a segmentation fault) on Ctrl-C.
 
 Services: ``~/pause``, ``~/resume``, ``~/reset`` (std_srvs/Trigger).
 """
 
 from __future__ import annotations
 
-import json
 import sys
+
+if __name__ == "__main__":          # before the imports below (seconds on a loaded machine)
+    from rpp_msgs_py.stopping import catch_early_signals
+    catch_early_signals()
+
+import gc
+import json
 import time
 import traceback
 from typing import Any, Callable, Mapping
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.duration import Duration
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -77,11 +114,13 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 
-from rpp_msgs_py import cdr, convert, dds, topics
+from rpp_msgs_py import cdr, convert, topics
 from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
+from rpp_msgs_py.stopping import StopRequest, run_node
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 
 from .model import ROBOTS, ArmModel, RppModel, load_model
+from .realtime import StepTiming, apply_process_placement, parse_cpus, set_timer_slack
 from .simulator import DivergenceError, Disturbance, SimConfig, Simulation, Wall, effort_limits
 
 MODES = ("lockstep", "realtime")
@@ -149,6 +188,33 @@ def parameter_specs() -> list[ParamSpec]:
         float_spec("diagnostic_period", 1.0, f"wall seconds between two {topics.DIAGNOSTICS} reports (besides one on "
                    "every change of state), as diagnostic_updater.period", read_only=True, minimum=0.01,
                    maximum=60.0),
+        float_spec("realtime.poll_window", 3e-4, "real time: how long before each deadline the loop stops "
+                   "sleeping and polls for the command answering the newest state, then steps at the deadline "
+                   "(busy wait), s; below dt. Longer: steps closer to their deadline, more CPU", read_only=True,
+                   minimum=0.0, maximum=0.01),
+        float_spec("realtime.late_tolerance", 0.2, "real time: a step later than this fraction of dt after its "
+                   "deadline is counted late (a whole dt: the deadline is missed and skipped)", read_only=True,
+                   minimum=0.01, maximum=1.0),
+        float_spec("realtime.warn_fresh_fraction", 0.999, f"real time: {topics.DIAGNOSTICS} warns when fewer "
+                   "steps than this fraction applied the command answering their own state since the last report",
+                   read_only=True, minimum=0.0, maximum=1.0),
+        float_spec("realtime.warn_period_p99", 1.5, f"real time: {topics.DIAGNOSTICS} warns when the p99 of the "
+                   "step period since the last report exceeds this many dt", read_only=True, minimum=1.0,
+                   maximum=100.0),
+        ParamSpec("realtime.cpus", "str", "", "real time: CPUs the simulator process runs on (sched_setaffinity), "
+                  "e.g. '1' or '0,2-3'; empty: as started. Applied by the rpp_sim process (not in-process); a "
+                  "CPU not available gives a warning", read_only=True),
+        ParamSpec("realtime.priority", "int", 0, "real time: SCHED_FIFO priority of the simulator process (1-99; "
+                  "0: the normal policy). Needs CAP_SYS_NICE (or an rtprio limit): without, a warning and the "
+                  "run goes on", read_only=True, minimum=0, maximum=99),
+        float_spec("realtime.slice", 0.0, "real time: the fair scheduler's time slice for the simulator process's "
+                   "threads, s (Linux >= 6.12, EEVDF; no privilege needed; clamped to 1e-4 .. 0.1 s by the kernel; "
+                   "0: as started): a short one lets the loop preempt the running task when it wakes for a "
+                   "deadline. Not with realtime.priority (SCHED_FIFO has no slice)", read_only=True, minimum=0.0,
+                   maximum=0.1),
+        ParamSpec("realtime.nice", "int", 0, "real time: nice value of the simulator process (-20 .. 19; 0: as "
+                  "started); below the current one needs CAP_SYS_NICE: without, a warning and the run goes on",
+                  read_only=True, minimum=-20, maximum=19),
     ] + [float_spec(f"publish_rate.{topic}", rate, f"{description}: messages per second of sim time (0: every "
                     "step; /joint_states always goes out every step)", minimum=0.0, maximum=1e6)
          for topic, rate, description in PUBLISH_RATES]
@@ -189,6 +255,20 @@ def sim_config(values: Mapping[str, Any], model: ArmModel) -> SimConfig:
         disturbance=Disturbance(values["disturbance.kind"], per_joint("disturbance.amplitude"),
                                 values["disturbance.omega"], values["disturbance.seed"]),
     )
+
+
+def _log_warning(logger: Any, message: str) -> None:
+    """``logger.warning(message)`` without rclpy's search for the caller, which costs about 1 ms
+    per call here, throttled or not (inspect.getmodule scans every loaded module), 20 ms the
+    first time: more than a 1 kHz step's slack. rcutils directly (console and /rosout alike)."""
+    try:
+        from rclpy.impl.implementation_singleton import rclpy_implementation
+        from rclpy.impl.logging_severity import LoggingSeverity
+
+        rclpy_implementation.rclpy_logging_rcutils_log(LoggingSeverity.WARN, logger.name, message, "SimNode",
+                                                      __file__, 0)
+    except (ImportError, AttributeError, TypeError):     # another rclpy: the public way
+        logger.warning(message)
 
 
 def _fully_qualified(name: str, namespace: str) -> str:
@@ -233,7 +313,8 @@ class SimNode(Node):
         self.dropped_commands = 0        # malformed commands, dropped with their reason
         self.last_drop_reason = ""
         self.stale_commands = 0          # commands answering no recent state, ignored
-        self.stale_command_steps = 0     # realtime: steps applied with a command older than the state stepped from
+        self.stale_command_steps = 0     # realtime: steps without the command answering the state stepped from
+        self.fresh_command_steps = 0     # realtime: steps with the command answering the state stepped from
         self.safe_behavior_steps = 0     # steps run under the safe behaviour
         self._awaiting_ns: int | None = None      # lockstep: stamp of the state awaiting its command
         self._latest_state_ns: int | None = None  # stamp of the newest state published
@@ -253,12 +334,23 @@ class SimNode(Node):
         self._graph_check_due = 0.0
         self._start_after: float | None = None    # ready: start once the graph was looked at again
         self._unexpected_logged = False
+        self._warned: dict[str, float] = {}      # _warn: when each kind of warning may be logged again
+        # Real time: the deadlines and how they were kept; the counts since the last diagnostics
+        # (steps, fresh steps, periods above realtime.warn_period_p99 dt) and the missed deadlines then.
+        self.timing = StepTiming(v["dt"], v["realtime.late_tolerance"])
+        self._window = [0, 0, 0]
+        self._missed_reported = 0
         self._reported: tuple[int, ...] = self._warning_counts()   # the counts at the last diagnostics
-        self.create_timer(0.01, self._guarded("the supervision timer", self._supervise))
-        if self.mode == "realtime":
-            self.create_timer(v["dt"], self._guarded("the real-time step timer", self._realtime_tick))
-        self.create_timer(1.0 / v["status_rate"], self._guarded("the status timer", self._on_status_timer))
-        self.create_timer(v["diagnostic_period"], self._guarded("the diagnostics timer", self._publish_diagnostics))
+        # Periodic work: rclpy timers, except under the real-time loop, which runs it in the slack
+        # right after a step (run_housekeeping), where it cannot push a step past its deadline.
+        self._housekeeping = [(0.01, self._guarded("the supervision timer", self._supervise)),
+                              (1.0 / v["status_rate"], self._guarded("the status timer", self._on_status_timer)),
+                              (v["diagnostic_period"], self._guarded("the diagnostics timer", self._publish_diagnostics))]
+        self._housekeeping_due = [0.0] * len(self._housekeeping)
+        self._housekeeping_timers = [self.create_timer(period, callback) for period, callback in self._housekeeping]
+        # Real time spun by another executor: a dt timer, re-armed at t0 (main() uses its deadline loop instead).
+        self._step_timer = (self.create_timer(v["dt"], self._guarded("the real-time step timer", self._on_step_timer))
+                            if self.mode == "realtime" else None)
         self._report()
 
     # --- parameters ----------------------------------------------------------
@@ -270,6 +362,10 @@ class SimNode(Node):
             if rate * values["dt"] > 1.0 + 1e-9:
                 raise ValueError(f"publish_rate.{topic} = {rate} Hz is faster than the step rate 1/dt = "
                                  f"{1.0 / values['dt']:g} Hz (0 means every step)")
+        if values["realtime.poll_window"] >= values["dt"]:
+            raise ValueError(f"realtime.poll_window = {values['realtime.poll_window']:g} s must be below dt = "
+                             f"{values['dt']:g} s")
+        parse_cpus(values["realtime.cpus"])
         return sim_config(values, self.model).validate(self.model)
 
     def _apply(self, config: SimConfig, changed: set[str]) -> None:
@@ -346,7 +442,14 @@ class SimNode(Node):
                 "dropped_commands": self.dropped_commands, "reason": self.reason,
                 "saturated_steps": self.sim.saturated_steps, "stale_command_steps": self.stale_command_steps,
                 "stale_commands": self.stale_commands, "safe_behavior_steps": self.safe_behavior_steps,
-                "real_time_factor": round(rtf, 4)}
+                "real_time_factor": round(rtf, 4), **(self._realtime_report() if self.mode == "realtime" else {})}
+
+    def _realtime_report(self) -> dict[str, Any]:
+        """Real time: fresh steps and how the deadlines were kept (since the node started)."""
+        stepped = self.fresh_command_steps + self.stale_command_steps
+        return {"fresh_command_steps": self.fresh_command_steps,
+                "fresh_fraction": round(self.fresh_command_steps / stepped, 6) if stepped else 1.0,
+                **self.timing.figures()}
 
     def _publish_status(self) -> None:
         self.status_pub.publish(String(data=json.dumps(self.status_report())))
@@ -368,6 +471,8 @@ class SimNode(Node):
             counts, self._reported, ("commands dropped", "stale commands ignored", "saturated steps",
                                      "steps under the safe behaviour")) if now > before]
         self._reported = counts
+        if self.mode == "realtime":
+            recent += self._realtime_warnings()
         if self.status == "failed":
             level, message = DiagnosticStatus.ERROR, f"failed: {self.reason}"
         elif recent or self._timed_out:
@@ -382,6 +487,23 @@ class SimNode(Node):
         array.status = [DiagnosticStatus(level=level, name=DIAGNOSTIC_NAME, hardware_id=HARDWARE_ID, message=message,
                                          values=[KeyValue(key=k, value=str(v)) for k, v in report.items()])]
         self.diagnostics_pub.publish(array)
+
+    def _realtime_warnings(self) -> list[str]:
+        """Real time, since the last report: fresh steps below realtime.warn_fresh_fraction, more
+        than 1 % of the periods above realtime.warn_period_p99 dt (its p99 above it), missed deadlines."""
+        v = self.params.values
+        steps, fresh, slow = self._window
+        missed = self.timing.missed_deadlines - self._missed_reported
+        self._window, self._missed_reported = [0, 0, 0], self.timing.missed_deadlines
+        out = []
+        if steps and fresh < v["realtime.warn_fresh_fraction"] * steps:
+            out.append(f"{100.0 * fresh / steps:.2f} % fresh command steps (of {steps}; below "
+                       f"{100.0 * v['realtime.warn_fresh_fraction']:g} %)")
+        if steps and slow > 0.01 * steps:
+            out.append(f"step period p99 above {v['realtime.warn_period_p99']:g} dt ({slow} of {steps} periods)")
+        if missed:
+            out.append(f"{missed} missed deadlines")
+        return out
 
     def _report(self) -> None:
         """A change of state: status and diagnostics at once."""
@@ -411,12 +533,16 @@ class SimNode(Node):
             + (f": {reason}" if reason else ""))
         self._report()
 
-    def wait_for_readers(self, timeout_s: float = 5.0) -> None:
+    def wait_for_readers(self, timeout_s: float = 5.0, stop: Callable[[], bool] = lambda: False) -> None:
         """Before exiting: wait until reliable readers acknowledged what was published
-        (the final status, the last states), so that nothing is lost with the process."""
+        (the final status, the last states), so that nothing is lost with the process;
+        ``stop()`` true (a signal) ends the wait."""
         for pub in (self.state_pub, self.wrench_pub, self.pose_pub, self.clock_pub, self.status_pub,
                     self.diagnostics_pub):
-            pub.wait_for_all_acked(Duration(seconds=timeout_s))
+            deadline = time.monotonic() + timeout_s
+            while not pub.wait_for_all_acked(Duration(seconds=0.05)):
+                if stop() or time.monotonic() > deadline:
+                    return
 
     @property
     def finished(self) -> bool:
@@ -445,17 +571,35 @@ class SimNode(Node):
         self._set_running(True)
         self._last_command_wall = time.monotonic()
         self._report()
+        self._anchor_deadlines()
         self._publish_state(np.zeros(self.model.nq))
+
+    def _anchor_deadlines(self) -> None:
+        """Real time: a new grid of deadlines from now (state 0 or a resume); the step timer
+        of an in-process node is re-armed on it."""
+        if self.mode != "realtime":
+            return
+        self.timing.anchor(time.monotonic())
+        if self._step_timer is not None:
+            self._step_timer.reset()
+
+    def _warn(self, kind: str, message: str, throttle_s: float = 1.0) -> None:
+        """A warning of ``kind`` at most every ``throttle_s`` wall seconds, at a cost the step
+        loop affords (:func:`_log_warning`, throttled here: rclpy's throttle pays the search first)."""
+        now = time.monotonic()
+        if now < self._warned.get(kind, 0.0):
+            return
+        self._warned[kind] = now + throttle_s
+        _log_warning(self.get_logger(), message)
 
     def _drop(self, what: str, reason: str) -> None:
         self.dropped_commands += 1
         self.last_drop_reason = reason
-        self.get_logger().warning(f"dropped effort command {what}: {reason}", throttle_duration_sec=1.0)
+        self._warn("drop", f"dropped effort command {what}: {reason}")
 
     def _stale(self, stamp_ns: int, why: str) -> None:
         self.stale_commands += 1
-        self.get_logger().warning(f"ignored effort command stamped {stamp_ns * 1e-9:.6f} s: {why}",
-                                  throttle_duration_sec=1.0)
+        self._warn("stale", f"ignored effort command stamped {stamp_ns * 1e-9:.6f} s: {why}")
 
     def _on_command(self, data: bytes) -> None:
         """An effort command, as CDR bytes (decoded here: cheaper than a message object)."""
@@ -502,25 +646,78 @@ class SimNode(Node):
         else:
             self._last_command, self._last_command_ns, self._last_command_wall = tau, stamp_ns, time.monotonic()
 
-    def _realtime_tick(self) -> None:
+    # --- real time -----------------------------------------------------------
+    def use_deadline_loop(self) -> None:
+        """The process's loop (:func:`main`) steps this node at its deadlines and runs its periodic
+        work (:meth:`run_housekeeping`): no step timer, no periodic timers."""
+        for timer in self._housekeeping_timers + ([self._step_timer] if self._step_timer is not None else []):
+            self.destroy_timer(timer)
+        self._housekeeping_timers, self._step_timer = [], None
+        self._housekeeping_due = [time.monotonic()] * len(self._housekeeping)
+
+    def run_housekeeping(self, now: float) -> None:
+        """Under the real-time loop: the first periodic task due (supervision, status, diagnostics),
+        one a call, so that the slack after one step holds it."""
+        for i, (period, callback) in enumerate(self._housekeeping):
+            if now >= self._housekeeping_due[i]:
+                self._housekeeping_due[i] = now + period
+                callback()
+                return
+
+    def housekeeping_due(self) -> float:
+        """When the next periodic task is due (``time.monotonic`` s)."""
+        return min(self._housekeeping_due)
+
+    def next_deadline(self) -> float | None:
+        """Real time: when the next step is due (``time.monotonic`` s); None when nothing steps."""
+        if self.mode != "realtime" or self.status != "running":
+            return None
+        return self.timing.next_deadline
+
+    def command_in_hand(self) -> bool:
+        """Real time: the command answering the newest state is in (nothing more to wait for)."""
+        return self._last_command is not None and self._last_command_ns == self._latest_state_ns
+
+    def _on_step_timer(self) -> None:
+        """In-process real time: the timer, re-armed at t0, fires at or after each deadline."""
+        now = time.monotonic()
+        if self.status == "running" and now >= self.timing.next_deadline - 0.5 * self.timing.dt:
+            self.step_at_deadline(now)
+
+    def step_at_deadline(self, now: float) -> None:
+        """Real time: the step due at the deadline ``now`` reached (late, missed deadlines and the
+        period counted), with the command in force: fresh if it answers the state stepped from."""
         if self.status != "running":
             return
+        missed, deadline = self.timing.missed_deadlines, self.timing.next_deadline
+        _, period = self.timing.record(now)
+        if self.timing.missed_deadlines > missed:
+            self._warn("missed", f"the step from t = {self.sim.t:.3f} s came {1e3 * (now - deadline):.1f} ms after "
+                       f"its deadline: {self.timing.missed_deadlines - missed} missed ({self.timing.missed_deadlines} "
+                       "in all; at most one such warning a second)")
+        window = self._window
+        window[0] += 1
+        if period is not None and period > self.params.values["realtime.warn_period_p99"] * self.timing.dt:
+            window[2] += 1
         timeout = self.params.values["command_timeout"]
         state_ns = convert.sim_time_ns(self.sim.t)
-        age = time.monotonic() - self._last_command_wall
+        age = now - self._last_command_wall
         if (self._last_command is None or age > timeout
                 or (state_ns - self._last_command_ns) * 1e-9 > timeout):
             if not self._timed_out:
-                self.get_logger().warning(
-                    f"no fresh command on {topics.EFFORT_COMMAND} for {age:.3f} s: applying the "
-                    f"'{self.params.values['timeout_behavior']}' safe behaviour")
+                self._warn("timeout", f"no fresh command on {topics.EFFORT_COMMAND} for {age:.3f} s: applying the "
+                           f"'{self.params.values['timeout_behavior']}' safe behaviour", throttle_s=0.0)
             self._timed_out = True
+            self.stale_command_steps += 1
             self._advance(self._safe_torque())
+            return
+        self._timed_out = False
+        if self._last_command_ns == state_ns:
+            self.fresh_command_steps += 1
+            window[1] += 1
         else:
-            self._timed_out = False
-            if self._last_command_ns < state_ns:
-                self.stale_command_steps += 1
-            self._advance(self._last_command)
+            self.stale_command_steps += 1
+        self._advance(self._last_command)
 
     # --- supervision ---------------------------------------------------------
     def _other_simulators(self) -> str:
@@ -618,6 +815,7 @@ class SimNode(Node):
         self._set_running(True)
         self._last_command_wall = time.monotonic()
         self._report()
+        self._anchor_deadlines()
         held, self._held_command = self._held_command, None
         if held is not None:
             self._advance(held)
@@ -638,30 +836,73 @@ class SimNode(Node):
         return response
 
 
-def main(argv: list[str] | None = None) -> int:
-    dds.configure_middleware()
-    rclpy.init(args=argv)
-    node = SimNode()
-    # Lockstep: the command is the critical path, taken on the executor's fast lane.
-    # Real time: the step timer is, so every turn is a standard one.
-    executor = (StreamExecutor(busy_wait=node.params.values["busy_wait"]) if node.mode == "lockstep"
-                else SingleThreadedExecutor())
-    executor.add_node(node)
-    code = 0
-    try:
-        while rclpy.ok():
+def _realtime_turn(node: SimNode, executor: StreamExecutor, stop: StopRequest) -> None:
+    """One turn of the real-time loop: spin until ``realtime.poll_window`` before the next
+    deadline; in that last stretch poll the lane for the command answering the newest state
+    (unless it is in), then step at the deadline and run the periodic work due, if any."""
+    clock = time.monotonic
+    deadline = node.next_deadline()
+    if deadline is None:       # not stepping (waiting, paused, done): callbacks, and the periodic work on time
+        node.run_housekeeping(clock())
+        executor.spin_once(timeout_sec=min(max(node.housekeeping_due() - clock(), 0.0), 0.1))
+        return
+    remaining = deadline - clock()
+    window = node.params.values["realtime.poll_window"]
+    if remaining > window:
+        executor.spin_once(timeout_sec=min(remaining - window, 0.1))
+        return
+    while not stop.requested:
+        if clock() >= deadline:
+            break
+        if not node.command_in_hand():
+            executor.spin_once(timeout_sec=0)
+    if not stop.requested and node.next_deadline() == deadline:   # still running (no pause, reset meanwhile)
+        node.step_at_deadline(clock())
+        node.run_housekeeping(clock())      # the slack right after the step
+
+
+def _spin(node: SimNode, executor: StreamExecutor, stop: StopRequest) -> int:
+    """The process's loop until a stop request, an external shutdown or (exit_on_done) the end of
+    the run: lockstep turns, or real-time turns stepping at the deadlines. The exit code."""
+    realtime = node.mode == "realtime"
+    while not stop.requested and node.context.ok():
+        if realtime:
+            _realtime_turn(node, executor, stop)
+        else:
             executor.spin_once(timeout_sec=0.1)
-            if node.finished and node.params.values["exit_on_done"]:
-                code = 0 if node.status == "done" else 1
-                node.wait_for_readers()
-                break
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown(timeout_sec=0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        if node.finished and node.params.values["exit_on_done"]:
+            node.wait_for_readers(stop=lambda: stop.requested)
+            return 0 if node.status == "done" else 1
+    return 0
+
+
+def _prepare_realtime(node: SimNode) -> None:
+    """Before the real-time loop: placement and priority as asked (warnings when refused),
+    1 ns timer slack, and the objects of the start-up out of the garbage collector's sweeps."""
+    v = node.params.values
+    for warning in apply_process_placement(v["realtime.cpus"], v["realtime.priority"], v["realtime.nice"],
+                                           v["realtime.slice"]):
+        node.get_logger().warning(warning + "; the run goes on without it")
+    set_timer_slack()
+    node.use_deadline_loop()
+    gc.collect()
+    gc.freeze()
+
+
+def _make_executor(node: SimNode) -> StreamExecutor:
+    """Lockstep: the command is the critical path, taken on the executor's fast lane (polling
+    busy_wait). Real time: the deadline loop polls the lane itself, in the last stretch."""
+    return StreamExecutor(busy_wait=node.params.values["busy_wait"] if node.mode == "lockstep" else 0.0)
+
+
+def _loop(node: SimNode, executor: StreamExecutor, stop: StopRequest) -> int:
+    if node.mode == "realtime":
+        _prepare_realtime(node)
+    return _spin(node, executor, stop)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_node(argv, SimNode, _make_executor, _loop)
 
 
 if __name__ == "__main__":

@@ -1,15 +1,14 @@
 """``rpp run``: progress on a terminal for runs longer than a few seconds, quiet when its
-output is not a terminal (a pipe, a CI log); ``--from-bag`` runs a recorded scenario again."""
+output is not a terminal (a pipe, a CI log); ``--from-bag`` runs a recorded scenario again.
+(How a run stops under signals: ``test_faults.py``.)"""
 
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 
 from rpp_control.cli import PROGRESS_MIN_S, _Progress
 from rpp_msgs_py.dds import DomainLease, localhost_env
@@ -63,43 +62,3 @@ def test_a_run_from_a_bag_repeats_the_recorded_run_exactly(tmp_path, capsys):
             assert np.array_equal(a[key][field], b[key][field]), (key, field)
     assert main(["run", "--from-bag", str(first), "--bag", str(first)]) == 2          # never over the original
     assert "would write over it" in capsys.readouterr().err
-
-
-def _children(pid: int) -> list[int]:
-    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
-    return [int(p) for p in out.stdout.split()]
-
-
-@pytest.mark.parametrize("signum, ignored_at_start", [(signal.SIGTERM, False), (signal.SIGINT, True)])
-def test_a_signal_to_rpp_run_alone_stops_every_node_and_closes_the_bag(tmp_path, signum, ignored_at_start):
-    """SIGTERM from a supervisor, or SIGINT to a run a script started in the background
-    (the shell starts such jobs with SIGINT ignored): the nodes stop, the bag is complete,
-    nothing is left running or lying around, and the exit code is 128 + the signal."""
-    import time
-
-    from rpp_msgs_py.bag import read_bag
-
-    bag = tmp_path / "stopped.mcap"
-
-    def ignore_sigint() -> None:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    with DomainLease() as domain:
-        env = {**localhost_env(domain), "ROS_DOMAIN_ID": str(domain), "TMPDIR": str(tmp_path)}
-        proc = subprocess.Popen([str(RPP), "run", "exp6_inverse_dynamics_quintic", "--duration", "60", "--bag", str(bag)],
-                                env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                stdin=subprocess.DEVNULL, start_new_session=True,
-                                preexec_fn=ignore_sigint if ignored_at_start else None)
-        deadline = time.monotonic() + 60
-        while (not bag.exists() or bag.stat().st_size < 200_000) and time.monotonic() < deadline:
-            time.sleep(0.2)                            # the run is recording: some 1000 steps in
-        nodes = _children(proc.pid)
-        assert len(nodes) == 3                         # rpp_recorder, rpp_controller, rpp_sim
-        proc.send_signal(signum)
-        out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 128 + signum, out + err
-    assert f"stopped by {signal.Signals(signum).name}" in err and err.count("Traceback") == 0
-    assert not [pid for pid in nodes if Path(f"/proc/{pid}").exists()]
-    assert len(read_bag(bag, ["/joint_states"])["/joint_states"]) > 500       # a complete, readable bag
-    left = sorted(p.name for p in tmp_path.iterdir() if p.name != "rpp_control_domains")   # (the domain locks)
-    assert left == ["stopped.mcap"]                                          # no params file, no temp dir

@@ -1,7 +1,8 @@
 """StreamExecutor (the fast lane rpp_sim and rpp_controller spin on) and SimTimeThrottle:
 every message delivered in order, services, clients and timers still served, the lane
 following subscriptions created and destroyed while spinning, with and without polling
-(``busy_wait``)."""
+(``busy_wait``), and the poll's back-off (budget 0 while polls find nothing, back when
+messages flow), checked by counting polls and turns, not by timing them."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from typing import Callable
 
 import pytest
 from rclpy.node import Node
@@ -17,7 +19,15 @@ from std_srvs.srv import Trigger
 
 from rpp_msgs_py import convert, executor as executor_module, topics
 from rpp_msgs_py.dds import localhost_env
-from rpp_msgs_py.executor import DEFAULT_BUSY_WAIT_S, StreamExecutor
+from rpp_msgs_py.executor import (
+    BACKOFF_BELOW,
+    DEFAULT_BUSY_WAIT_S,
+    POLL_SCORE_WEIGHT,
+    PROBE_EVERY_MIN,
+    RESUME_AFTER_PROBES,
+    RESUME_SCORE,
+    StreamExecutor,
+)
 
 BUSY_WAITS = (0.0, DEFAULT_BUSY_WAIT_S)
 
@@ -95,14 +105,33 @@ def test_lane_follows_subscriptions_created_and_destroyed_while_spinning(ros_con
 ROUND_TRIPS = 200
 
 
-class _CountingWaits(StreamExecutor):
-    """Counts the turns that sleep in the wait set."""
+class _Phases(StreamExecutor):
+    """Counts the turns that sleep in the wait set, and says in which phase of a turn a
+    callback runs: ``poll`` (taken while polling), ``wait`` (after sleeping in the wait
+    set) or ``standard`` (a standard turn)."""
 
     waits = 0
+    waits_after_a_hit = 0
+    phase = "standard"
+    _hit = False
+
+    def spin_once(self, timeout_sec=None):
+        self.phase, self._hit = "standard", False
+        super().spin_once(timeout_sec)
+        self.phase = "standard"
+
+    def _poll(self, lane, duration_s):
+        self.phase = "poll"
+        took, stalled = super()._poll(lane, duration_s)
+        self._hit, self.phase = took, "standard"
+        return took, stalled
 
     def _wait(self, lane, wait_s):
         self.waits += 1
-        return super()._wait(lane, wait_s)
+        self.waits_after_a_hit += self._hit
+        live = super()._wait(lane, wait_s)
+        self.phase = "wait"
+        return live
 
 
 #: Answers every /lane/ping with the same message on /lane/pong 0.3 ms later (a peer
@@ -131,34 +160,43 @@ except (KeyboardInterrupt, ExternalShutdownException):
 
 @pytest.mark.parametrize("busy_wait", BUSY_WAITS)
 def test_busy_wait_takes_the_answer_of_another_process_without_sleeping(ros_context, busy_wait):
-    """A lockstep ping-pong with a peer process: with busy_wait nearly every answer is
-    taken while polling (no wait in the wait set), without it every turn sleeps."""
+    """A lockstep ping-pong with a peer process. Counted, not timed (how many answers come
+    within the poll depends on the machine's load, and a loaded machine backs the poll
+    off): every answer a poll took is a poll hit and saved its turn the sleep; without
+    busy_wait nothing polls and every answer the lane takes is taken after a sleep."""
     context, domain_id = ros_context
     node = Node("lane_pinger", context=context)
     pub = topics.stream_publisher(node, JointState, "/lane/ping")
     answers: list[int] = []
+    phases: list[str] = []
+    executor = _Phases(context=context, busy_wait=busy_wait)
 
     def on_pong(msg: JointState) -> None:
         answers.append(int(msg.effort[0]))
+        phases.append(executor.phase)
         if len(answers) < ROUND_TRIPS:
             pub.publish(_stamped(len(answers)))
 
     topics.stream_subscription(node, JointState, "/lane/pong", on_pong)
     echo = subprocess.Popen([sys.executable, "-c", ECHO], env=localhost_env(domain_id))
-    executor = _CountingWaits(context=context, busy_wait=busy_wait)
     executor.add_node(node)
     try:
         _spin(executor, lambda: pub.get_subscription_count() == 1 and len(list(node.subscriptions)) == 1
               and node.count_publishers("/lane/pong") == 1, timeout=30.0)
         time.sleep(0.2)                                     # let both sides of the match settle
-        executor.waits = 0
+        executor.waits = executor.waits_after_a_hit = 0
         pub.publish(_stamped(0))
         _spin(executor, lambda: len(answers) == ROUND_TRIPS)
         assert answers == list(range(ROUND_TRIPS))
+        stats = executor.poll_stats
+        assert phases.count("poll") == stats.hits           # one answer outstanding: one per hit
+        assert executor.waits_after_a_hit == 0              # a hit saves the turn its sleep
+        assert executor.waits >= phases.count("wait")
         if busy_wait:
-            assert executor.waits < ROUND_TRIPS // 4, f"{executor.waits} of {ROUND_TRIPS} answers waited for"
+            assert stats.polls == stats.hits + stats.misses + stats.cut_short
         else:
-            assert executor.waits >= 0.9 * ROUND_TRIPS   # (an answer may come before the callback returns)
+            assert stats.polls == 0 and phases.count("poll") == 0
+            assert phases.count("wait") + phases.count("standard") == ROUND_TRIPS
     finally:
         echo.send_signal(signal.SIGINT)
         try:
@@ -166,6 +204,118 @@ def test_busy_wait_takes_the_answer_of_another_process_without_sleeping(ros_cont
         except subprocess.TimeoutExpired:   # the peer is not what is tested here
             echo.kill()
             echo.wait()
+        executor.shutdown(timeout_sec=0)
+        node.destroy_node()
+
+
+def _endless_stream(node: Node, topic: str) -> tuple[list[int], Callable[[], None]]:
+    """A stream that never runs dry once started: each callback publishes the next
+    message (delivered within the publish: the nodes share the context's participant).
+    Returns the count of messages taken and the function that starts it."""
+    count = [0]
+    pub = topics.stream_publisher(node, JointState, topic)
+
+    def again(msg: JointState) -> None:
+        count[0] += 1
+        pub.publish(msg)
+
+    topics.stream_subscription(node, JointState, topic, again)
+    return count, lambda: pub.publish(_stamped(0))
+
+
+def _bad_polls_to_back_off() -> int:
+    """Bad polls in a row that take poll_score from 1 below BACKOFF_BELOW."""
+    n, score = 0, 1.0
+    while score >= BACKOFF_BELOW:
+        score *= 1 - POLL_SCORE_WEIGHT
+        n += 1
+    return n
+
+
+@pytest.fixture
+def only_what_polls_find(monkeypatch):
+    """Polls scored by what they find alone: the stall threshold out of reach, so that the
+    machine's load (a poll descheduled is a bad one) cannot decide the counts a test checks."""
+    monkeypatch.setattr(executor_module, "STALL_S", float("inf"))
+
+
+def test_time_off_the_cpu_is_a_stall():
+    """What makes a poll bad although it found a message: its thread was off the CPU for
+    STALL_S (a sleep here; a competing thread in a poll). Time computing is not (a
+    garbage collection in a take), which only an unloaded machine could show."""
+    start, cpu_start = time.monotonic(), time.thread_time()
+    time.sleep(2 * executor_module.STALL_S)
+    assert executor_module._descheduled(start, cpu_start)
+
+
+def test_a_stream_of_messages_keeps_the_full_poll_budget(ros_context, only_what_polls_find):
+    """Every poll finds a message at once (the next one is queued by the callback of the
+    last): every poll a hit, no turn sleeps, the budget stays the configured one."""
+    context, _ = ros_context
+    node = Node("lane_stream", context=context)
+    count, start = _endless_stream(node, "/lane/stream")
+    executor = _Phases(context=context, service_period=1.0, busy_wait=DEFAULT_BUSY_WAIT_S)
+    executor.add_node(node)
+    try:
+        _spin(executor, lambda: node.count_subscribers("/lane/stream") == 1)
+        start()
+        _spin(executor, lambda: count[0] > 0)                # a standard turn switches the lane on
+        executor.waits, before = 0, executor.poll_stats.polls
+        for _ in range(50):
+            executor.spin_once(timeout_sec=0.1)
+        stats = executor.poll_stats
+        assert stats.polls - before == 50 and stats.hits == stats.polls
+        assert stats.misses == 0 and stats.backoffs == 0 and stats.skipped == 0
+        assert executor.waits == 0
+        assert executor.poll_budget == DEFAULT_BUSY_WAIT_S and executor.poll_score > BACKOFF_BELOW
+    finally:
+        executor.shutdown(timeout_sec=0)
+        node.destroy_node()
+
+
+def test_polls_that_find_nothing_back_off_and_messages_bring_the_poll_back(ros_context, only_what_polls_find):
+    """A lane whose polls never find a message (the stream stopped, the lane still active):
+    after the bad polls that take poll_score below BACKOFF_BELOW the budget is 0 (the lane
+    sleeps at once), a probe every probe_every turns, doubling after a bad probe. Then a
+    stream: RESUME_AFTER_PROBES good probes and the full budget is back."""
+    context, _ = ros_context
+    node = Node("lane_backoff", context=context)
+    received: list[int] = []
+    topics.stream_subscription(node, JointState, "/lane/quiet", lambda m: received.append(int(m.effort[0])))
+    pub = topics.stream_publisher(node, JointState, "/lane/quiet")
+    count, start = _endless_stream(node, "/lane/flowing")     # in the lane from the start, flowing later
+    # service_period 1 s: the lane stays active 2 s after a message, and no standard turn
+    # falls due meanwhile to cut a poll short.
+    executor = _Phases(context=context, service_period=1.0, busy_wait=DEFAULT_BUSY_WAIT_S)
+    executor.add_node(node)
+    try:
+        _spin(executor, lambda: pub.get_subscription_count() == 1 and node.count_subscribers("/lane/flowing") == 1)
+        pub.publish(_stamped(1))
+        _spin(executor, lambda: received == [1])             # the lane is active
+        stats = executor.poll_stats
+        n = _bad_polls_to_back_off()
+        for k in range(n):
+            assert executor.poll_budget == DEFAULT_BUSY_WAIT_S, f"backed off after {k} of {n} bad polls"
+            executor.spin_once(timeout_sec=0.005)           # a whole budget polled in vain, then a sleep
+        assert (stats.polls, stats.hits, stats.misses) == (n, 0, n)
+        assert executor.poll_budget == 0.0 and stats.backoffs == 1 and executor.poll_score < BACKOFF_BELOW
+        assert executor.probe_every == PROBE_EVERY_MIN
+        for _ in range(PROBE_EVERY_MIN):                    # skipped turns, then a probe: in vain too
+            executor.spin_once(timeout_sec=0.005)
+        assert stats.polls == n + 1 and stats.probes == 1 and stats.skipped == PROBE_EVERY_MIN - 1
+        assert executor.probe_every == 2 * PROBE_EVERY_MIN and executor.poll_budget == 0.0
+
+        start()
+        turns = 0
+        while executor.poll_budget == 0.0:
+            executor.spin_once(timeout_sec=0.1)
+            turns += 1
+            assert turns <= RESUME_AFTER_PROBES * 2 * PROBE_EVERY_MIN + 1, f"no resume: {stats}"
+        assert count[0] > 0 and stats.resumes == 1 and stats.probes == 1 + RESUME_AFTER_PROBES
+        assert executor.poll_budget == DEFAULT_BUSY_WAIT_S and executor.poll_score == RESUME_SCORE
+        executor.spin_once(timeout_sec=0.1)
+        assert stats.polls == n + 1 + RESUME_AFTER_PROBES + 1 and executor.poll_score > RESUME_SCORE
+    finally:
         executor.shutdown(timeout_sec=0)
         node.destroy_node()
 
@@ -222,7 +372,8 @@ def test_service_period_and_busy_wait_are_checked(ros_context, monkeypatch):
         with pytest.raises(ValueError, match="busy_wait must be >= 0 s and below service_period"):
             StreamExecutor(context=context, service_period=0.005, busy_wait=bad)
     monkeypatch.setattr(executor_module, "_available_cpus", lambda: 1)   # polling would starve the peer
-    assert StreamExecutor(context=context, busy_wait=DEFAULT_BUSY_WAIT_S).busy_wait == 0.0
+    single = StreamExecutor(context=context, busy_wait=DEFAULT_BUSY_WAIT_S)
+    assert single.busy_wait == 0.0 and single.poll_budget == 0.0
 
 
 def test_sim_time_throttle_lets_one_message_per_period_through():

@@ -83,7 +83,7 @@ def test_killing_the_outer_node_mid_run_ends_it_with_a_clear_error_and_a_readabl
     with live:
         live.spin_until_sim_time(0.5)
         live.procs["rpp_admittance"].kill()
-        with pytest.raises(RunError, match="node rpp_admittance exited with code -9"):
+        with pytest.raises(RunError, match="node rpp_admittance was killed by SIGKILL"):
             live.finish()
     messages = read_bag(bag, [topics.JOINT_STATES, topics.CARTESIAN_REFERENCE_COMMAND])
     states, frames = messages[topics.JOINT_STATES], messages[topics.CARTESIAN_REFERENCE_COMMAND]

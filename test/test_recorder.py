@@ -16,6 +16,7 @@ import subprocess
 import sys
 import threading
 import time
+import tracemalloc
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
@@ -23,6 +24,7 @@ import pytest
 import rclpy
 from geometry_msgs.msg import WrenchStamped
 from mcap.reader import make_reader
+from mcap.writer import CompressionType, IndexType, Writer
 from rclpy.context import Context
 from rclpy.duration import Duration
 from rclpy.executors import SingleThreadedExecutor
@@ -32,9 +34,11 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rpp_msgs_py.bag import read_bag, recover
+from rpp_msgs_py.bag import BagWriter, qos_profile_to_dict, read_bag, recover
+from rpp_msgs_py.cdr import JointStateCodec, WrenchStampedCodec
 from rpp_msgs_py.dds import DomainLease, localhost_env
 from rpp_msgs_py.recorder_node import RecorderNode, drain
+from rpp_msgs_py.topics import STREAM_QOS
 
 # The mcap.md checklist lives in test_bag.py; make it importable in any import mode.
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -323,3 +327,95 @@ def test_sigkill_leaves_a_prefix_that_recover_completes(domain: int, publishers:
     max_lost = int(1000 * (flush_period_s + 0.5))
     assert kill_at - max_lost <= len(joint_states) <= kill_at
     assert [r.message for r in contents.messages["/robot_description"]] == [ROBOT_DESCRIPTION]
+
+
+# --- the writer's own cost: byte for byte what mcap's Writer writes, no state per message ---
+class _McapWriterBag(BagWriter):
+    """BagWriter on mcap's own ``Writer``, configured as BagWriter used it before it wrote
+    its records itself: the reference for byte-for-byte equality."""
+
+    def _start_mcap(self, *, summary_offsets: bool) -> Any:
+        writer = Writer(self._file, chunk_size=sys.maxsize, compression=CompressionType.NONE,
+                        index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
+                        use_summary_offsets=summary_offsets)
+        writer.start(profile="ros2", library=self._library)
+        self._file.flush()
+        return writer
+
+
+def _write_mixed_bag(cls: type, path: Path, *, n: int, chunk_size: int, flush_period_ns: int) -> bytes:
+    """Metadata before and among the messages, a topic added mid-file, explicit flushes,
+    chunks closed by size and by log time; the file's bytes."""
+    codec = JointStateCodec(("theta1", "d2", "d3"))
+    wrench_codec = WrenchStampedCodec("frame0")
+    with cls(path, chunk_size=chunk_size, flush_period_ns=flush_period_ns) as bag:
+        bag.add_metadata("rpp.scenario", {"scenario": "name: mixed"})
+        bag.add_topic("/joint_states", "sensor_msgs/msg/JointState", offered_qos=[qos_profile_to_dict(STREAM_QOS)])
+        bag.add_topic("/rpp/effort_command", "sensor_msgs/msg/JointState")
+        t = 1_700_000_000_000_000_000
+        for k in range(n):
+            if k == n // 3:
+                bag.add_topic("/rpp/contact_wrench", "geometry_msgs/msg/WrenchStamped")
+            if k == n // 2:
+                bag.add_metadata("rpp.parameters./rpp_sim", {"dt": "0.001"})
+            t += 250_000 + 137 * (k % 7)
+            q = (0.001 * k, -0.5, 0.25)
+            bag.write("/joint_states", codec.encode(k * 1_000_000, q, q, q), log_time_ns=t, publish_time_ns=t - 9_000)
+            bag.write("/rpp/effort_command", codec.encode(k * 1_000_000, effort=q), log_time_ns=t + 1)
+            if k >= n // 3:
+                bag.write("/rpp/contact_wrench", wrench_codec.encode(k * 1_000_000, q), log_time_ns=t + 2)
+            if k % 997 == 996:
+                bag.flush()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize(("n", "chunk_size", "flush_period_ms"), [(0, 768 * 1024, 1000), (1, 768 * 1024, 1000),
+                                                                  (3000, 768 * 1024, 1000), (3000, 4096, 1000),
+                                                                  (3000, 768 * 1024, 20)])
+def test_bag_writer_writes_what_mcaps_writer_writes_byte_for_byte(tmp_path: Path, n: int, chunk_size: int,
+                                                                   flush_period_ms: int) -> None:
+    """The writer's records (its own message path) are the bytes mcap's Writer gives for
+    the same calls: a bag without messages (written again without summary offsets), one
+    message, chunks closed by flush(), by size and by log time."""
+    (tmp_path / "mcap").mkdir()
+    (tmp_path / "ours").mkdir()
+    kwargs = {"n": n, "chunk_size": chunk_size, "flush_period_ns": flush_period_ms * 1_000_000}
+    reference = _write_mixed_bag(_McapWriterBag, tmp_path / "mcap" / "run.mcap", **kwargs)
+    ours = _write_mixed_bag(BagWriter, tmp_path / "ours" / "run.mcap", **kwargs)
+    assert ours == reference
+    if n:
+        check_bag(tmp_path / "ours" / "run.mcap", {
+            "/joint_states": TopicSpec("sensor_msgs/msg/JointState", "reliable", "volatile"),
+            "/rpp/effort_command": TopicSpec("sensor_msgs/msg/JointState"),
+            "/rpp/contact_wrench": TopicSpec("geometry_msgs/msg/WrenchStamped")})
+
+
+def test_bag_writer_keeps_no_python_state_per_message(tmp_path: Path) -> None:
+    """A long run's memory is flat: what the writer holds grows with the chunks (one
+    ChunkIndex each, a chunk a second in a recorder run), not with the messages. 40 s of
+    a 1 kHz run's three streams, traced from 20 s on: 60 000 messages add a few kB."""
+    codec = JointStateCodec(("theta1", "d2", "d3"))
+    data = codec.encode(1, (0.1, 0.2, 0.3), (0.0, 0.0, 0.0), (1.0, 2.0, 3.0))
+    streams = ("/joint_states", "/rpp/effort_command", "/rpp/controller/error")
+    t0 = 1_700_000_000_000_000_000
+    with BagWriter(tmp_path / "long.mcap") as bag:
+        for topic in streams:
+            bag.add_topic(topic, "sensor_msgs/msg/JointState")
+
+        def run(seconds: range) -> None:
+            for ms in range(seconds.start * 1000, seconds.stop * 1000):
+                for i, topic in enumerate(streams):
+                    bag.write(topic, data, log_time_ns=t0 + ms * 1_000_000 + i)
+
+        run(range(0, 20))
+        bag.flush()
+        tracemalloc.start()
+        try:
+            before = tracemalloc.take_snapshot()
+            run(range(20, 40))
+            bag.flush()
+            after = tracemalloc.take_snapshot()
+        finally:
+            tracemalloc.stop()
+    grown = sum(stat.size_diff for stat in after.compare_to(before, "filename"))
+    assert grown < 20 * 1024, f"{grown} bytes more after 60000 messages in 20 chunks"
