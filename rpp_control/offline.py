@@ -49,7 +49,7 @@ import numpy as np
 from rpp_msgs_py import topics
 from rpp_msgs_py.convert import sim_time_ns
 from rpp_sim.model import ArmModel, RppModel, load_model
-from rpp_sim.sim_node import PUBLISH_RATES, sim_config
+from rpp_sim.sim_node import check_step_related, sim_config
 from rpp_sim.sim_node import parameter_specs as sim_specs
 from rpp_sim.simulator import DivergenceError, Simulation
 
@@ -111,13 +111,9 @@ def build_offline(scenario: Scenario | str, duration: float | None = None) -> Of
     if sim_values["mode"] != "lockstep":
         raise ValueError(f"{name}: rpp_sim.mode is {sim_values['mode']}: a real-time run follows the wall clock "
                          "and cannot be reproduced offline (run it over DDS with rpp run)")
-    for topic, _, _ in PUBLISH_RATES:             # what SimNode._build checks besides sim_config
-        rate = sim_values[f"publish_rate.{topic}"]
-        if rate * sim_values["dt"] > 1.0 + 1e-9:
-            raise ValueError(f"{name}: rpp_sim.publish_rate.{topic} = {rate} Hz is faster than the step rate "
-                             f"1/dt = {1.0 / sim_values['dt']:g} Hz (0 means every step)")
     try:                      # the nodes' builders: their errors name the node, as ParameterTable's do
         node = "rpp_sim"
+        check_step_related(sim_values)
         sim_model = load_model(sim_values["robot"], sim_values["robot_parameters_file"] or None)
         sim = Simulation(sim_model, sim_config(sim_values, sim_model).validate(sim_model))
         node = "rpp_controller"

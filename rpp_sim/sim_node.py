@@ -237,6 +237,21 @@ PUBLISH_RATES = (
 PER_JOINT = ("q0", "qdot0", "torque_limit", "disturbance.amplitude")
 
 
+def check_step_related(values: Mapping[str, Any]) -> None:
+    """The checks of the simulator's values that involve dt besides :func:`sim_config`'s:
+    publish rates no faster than the step rate, the real-time poll window below dt, the CPU
+    list readable. ValueError naming the parameter."""
+    for topic, _, _ in PUBLISH_RATES:
+        rate = values[f"publish_rate.{topic}"]
+        if rate * values["dt"] > 1.0 + 1e-9:
+            raise ValueError(f"publish_rate.{topic} = {rate} Hz is faster than the step rate 1/dt = "
+                             f"{1.0 / values['dt']:g} Hz (0 means every step)")
+    if values["realtime.poll_window"] >= values["dt"]:
+        raise ValueError(f"realtime.poll_window = {values['realtime.poll_window']:g} s must be below dt = "
+                         f"{values['dt']:g} s")
+    parse_cpus(values["realtime.cpus"])
+
+
 def sim_config(values: Mapping[str, Any], model: ArmModel) -> SimConfig:
     """The SimConfig the parameter values describe for ``model``: an empty per-joint value
     stands for zeros(nq), an empty ``torque_limit`` for the URDF's effort limits
@@ -357,15 +372,7 @@ class SimNode(Node):
     def _build(self, values: Mapping[str, Any]) -> SimConfig:
         if self.model is None:     # robot and robot_parameters_file are read-only: built once
             self.model = load_model(values["robot"], values["robot_parameters_file"] or None)
-        for topic, _, _ in PUBLISH_RATES:
-            rate = values[f"publish_rate.{topic}"]
-            if rate * values["dt"] > 1.0 + 1e-9:
-                raise ValueError(f"publish_rate.{topic} = {rate} Hz is faster than the step rate 1/dt = "
-                                 f"{1.0 / values['dt']:g} Hz (0 means every step)")
-        if values["realtime.poll_window"] >= values["dt"]:
-            raise ValueError(f"realtime.poll_window = {values['realtime.poll_window']:g} s must be below dt = "
-                             f"{values['dt']:g} s")
-        parse_cpus(values["realtime.cpus"])
+        check_step_related(values)
         return sim_config(values, self.model).validate(self.model)
 
     def _apply(self, config: SimConfig, changed: set[str]) -> None:
