@@ -10,9 +10,10 @@ stamped with the state whose wrench it answers. ``rpp_controller`` runs the inne
 loop on it (``reference.type: topic``, ``reference.space: operational``, an impedance law
 with high gains), and, with ``reference.topic_rate`` equal to this node's ``rate``, answers
 each state only with the compliant frame computed from that state: a lockstep run with
-both nodes stays bit-reproducible. ``rate`` (Hz of sim time, read-only; 0: every step) lets
-the outer loop run slower than the inner one, the report's point. Its own state (z, zdot)
-goes out on ``/rpp/admittance/state`` so bags show it.
+both nodes stays bit-reproducible. In real time it answers each state at once with the latest
+frame and holds the last one if this node dies (its ``reference.topic_sync``). ``rate`` (Hz
+of sim time, read-only; 0: every step) lets the outer loop run slower than the inner one, the
+report's point. Its own state (z, zdot) goes out on ``/rpp/admittance/state`` so bags show it.
 
 Gains ``m_t``, ``k_dt``, ``k_pt`` (per frame-0 axis; ``damping: ratio`` sets
 K_Dt = 2 zeta_t sqrt(M_t K_Pt)) and the reference are live parameters, validated like
@@ -27,6 +28,7 @@ if __name__ == "__main__":          # before the imports below (seconds on a loa
     from rpp_msgs_py.stopping import catch_early_signals
     catch_early_signals()
 
+import time
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -37,17 +39,21 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from rpp_msgs_py import cdr, convert, topics
-from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
+from rpp_msgs_py.executor import busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 from rpp_msgs_py.stopping import run_node
 from rpp_sim.model import RppModel, load_model
+from rpp_sim.realtime import parse_cpus, placement_specs
 
 from .admittance import AdmittanceGains, AdmittanceState, admittance_step, compliant_frame
-from .controller_node import reference_generator, reference_specs
+from .controller_node import placed_executor, reference_generator, reference_specs
 from .trajectory import CartesianReference, ReferenceGenerator, in_space
 
 NODE_NAME = "rpp_admittance"
 DEFAULTS = AdmittanceGains()
+#: Wall seconds after which the first compliant frame goes out once more when no second wrench
+#: has come (see :meth:`AdmittanceNode._resend_first_frame`).
+RESEND_FIRST_FRAME_S = 1.0
 
 
 def parameter_specs() -> list[ParamSpec]:
@@ -70,6 +76,7 @@ def parameter_specs() -> list[ParamSpec]:
         float_spec("state_publish_rate", 100.0, f"messages per second of sim time on {topics.ADMITTANCE_STATE} "
                    "(0: one per update)", minimum=0.0, maximum=1e6),
         busy_wait_spec("the next contact wrench"),
+        *placement_specs("admittance outer loop", "at start-up"),
         *reference_specs(),
     ]
 
@@ -84,6 +91,7 @@ class AdmittanceConfig:
 
 def admittance_config(values: Mapping[str, Any], model: RppModel) -> AdmittanceConfig:
     """Build (and so validate) the configuration the parameter values describe."""
+    parse_cpus(values["realtime.cpus"])
     gains = AdmittanceGains.from_values(values["m_t"], values["k_dt"], values["k_pt"],
                                         zeta_t=values["zeta_t"] if values["damping"] == "ratio" else None)
     return AdmittanceConfig(gains, reference_generator(values, model))
@@ -102,7 +110,10 @@ class AdmittanceNode(Node):
         self.frame_pub = topics.stream_publisher(self, MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND)
         self.state_pub = topics.stream_publisher(self, JointState, topics.ADMITTANCE_STATE)
         self._state_codec = cdr.JointStateCodec(topics.FRAME0_AXES, topics.FRAME0)
-        topics.stream_subscription(self, WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench)
+        # WRENCH_QOS, as the controller: matched a little late, this reader still gets the wrench of state 0
+        topics.stream_subscription(self, WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench, qos=topics.WRENCH_QOS)
+        self._first_frame: tuple[Any, float] | None = None    # (the first frame, when it went out), until resent
+        self.create_timer(0.25, self._resend_first_frame)
         topics.stream_subscription(self, MultiDOFJointTrajectory, topics.ADMITTANCE_REFERENCE_COMMAND,
                                    self._on_nominal)
 
@@ -139,10 +150,23 @@ class AdmittanceNode(Node):
         assert isinstance(x_d, CartesianReference)
         self.state = admittance_step(cfg.gains, self.state, t, h_e)
         x_t = compliant_frame(x_d, self.state, cfg.gains, h_e)
-        self.frame_pub.publish(convert.cartesian_reference(t, x_t.x, x_t.xdot, x_t.xddot, topics.FRAME0))
+        frame = convert.cartesian_reference(t, x_t.x, x_t.xdot, x_t.xddot, topics.FRAME0)
+        self.frame_pub.publish(frame)
         self.updates += 1
+        self._first_frame = (frame, time.monotonic()) if self.updates == 1 else None
         if self._state_throttle.due(stamp):
             self.state_pub.publish(self._state_codec.encode(stamp, self.state.z, self.state.zdot))
+
+    def _resend_first_frame(self) -> None:
+        """The first frame once more when no second wrench came within RESEND_FIRST_FRAME_S: in
+        lockstep the run waits for it, and a controller whose subscription matched this node's
+        publisher just after it went out (a loaded machine starting the processes) would wait
+        for ever. The controller keeps frames by stamp, so a repeated one changes nothing."""
+        if self._first_frame is not None and time.monotonic() - self._first_frame[1] > RESEND_FIRST_FRAME_S:
+            self.frame_pub.publish(self._first_frame[0])
+            self._first_frame = None
+            self.get_logger().info(f"no second {topics.CONTACT_WRENCH} within {RESEND_FIRST_FRAME_S:g} s of the "
+                                   f"first: sent the first frame again on {topics.CARTESIAN_REFERENCE_COMMAND}")
 
     def _hold_nominal(self) -> CartesianReference:
         """Before the first nominal reference from the topic: hold the home pose (q = 0), with a warning."""
@@ -154,7 +178,7 @@ class AdmittanceNode(Node):
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_node(argv, AdmittanceNode, lambda node: StreamExecutor(busy_wait=node.params.values["busy_wait"]))
+    return run_node(argv, AdmittanceNode, placed_executor)
 
 
 if __name__ == "__main__":

@@ -444,6 +444,9 @@ def build_parser() -> argparse.ArgumentParser:
     recover.set_defaults(func=bag_info.run_recover)
     replay = sub.add_parser("replay", help="play a bag back on the graph (ros2 bag play), or --check a controller "
                             "against it")
+    # rpp_replay's own parser in its place, so that --ros-args sections go to rclpy here too
+    replay = sub.choices["replay"] = player_node.ReplayArgumentParser(prog=replay.prog,
+                                                                      description=player_node.DESCRIPTION)
     player_node.add_arguments(replay)
     replay.set_defaults(func=player_node.run)
     plot = sub.add_parser("plot", help="the report's figure grid for a run's bag (PNG, SVG or PDF)")

@@ -12,7 +12,10 @@ Parameters: ``controller`` (live: switching is bumpless, the new law's state is 
 from the last measurement); ``<law>.<gain>`` and ``<law>.<option>`` for every law (live);
 ``reference.*`` (live; see :func:`~rpp_control.trajectory.make_reference`; ``reference.type:
 topic`` follows ``/rpp/reference_command`` (joint) or ``/rpp/cartesian_reference_command``
-(``reference.space: operational``)); ``robot`` and ``model_mass_scale`` (read-only: the
+(``reference.space: operational``); with ``reference.topic_rate`` > 0 the controller waits for
+the reference stamped with each state in lockstep only, and in real time answers each state at
+once with the latest one (``reference.topic_sync``, by default learnt from the simulator's
+status)); ``robot`` and ``model_mass_scale`` (read-only: the
 controller's own model may be wrong on purpose, report experiment 7). Any law follows any
 reference: a joint reference is mapped to frame 0 by FK for an operational-space law, a
 Cartesian one to the joints by IK for a joint-space law. A law's own state (an adaptive
@@ -27,6 +30,7 @@ if __name__ == "__main__":          # before the imports below (seconds on a loa
     from rpp_msgs_py.stopping import catch_early_signals
     catch_early_signals()
 
+import json
 import time
 from dataclasses import dataclass
 from typing import Any, Mapping
@@ -35,6 +39,7 @@ import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from rpp_msgs_py import cdr, convert, topics
 from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
@@ -43,6 +48,7 @@ from rpp_msgs_py.stopping import run_node
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from rpp_sim.model import ROBOTS, ArmModel, load_model
+from rpp_sim.realtime import apply_placement, parse_cpus, placement_specs
 
 from .laws import LAWS, ControlLaw, RobotState
 from .trajectory import (POINTS_SPACES, REFERENCE_TYPES, SPACES, CartesianReference, JointReference, Reference,
@@ -53,6 +59,8 @@ from .trajectory import (POINTS_SPACES, REFERENCE_TYPES, SPACES, CartesianRefere
 WRENCH_WAIT_S = 0.05
 WRENCH_MATCH_WAIT_S = 1.0      # the same before the first wrench after subscribing
 WATCHDOG_PERIOD_S = 0.05
+#: ``reference.topic_sync``: whether a synchronised reference topic is waited for (see parameter_specs).
+SYNC_MODES = ("auto", "lockstep", "realtime")
 REFERENCE_KEYS = ("type", "space", "points_space", "q_initial", "q_final", "t_step", "offset", "amplitude", "omega",
                   "times", "waypoints")
 
@@ -95,11 +103,19 @@ def parameter_specs() -> list[ParamSpec]:
                    f"{topics.CONTROLLER_ERROR} and {topics.CONTROLLER_STATE} (0: one per state; "
                    f"{topics.EFFORT_COMMAND} always answers every state)", minimum=0.0, maximum=1e6),
         busy_wait_spec("the next state"),
+        *placement_specs("controller", "at start-up"),
         *reference_specs(),
         float_spec("reference.topic_rate", 0.0, "type topic: 0 follows the latest reference as it comes (free "
-                   "running, real time); > 0 synchronises with the node that publishes it (lockstep): the state "
-                   "opening each period of this rate (Hz of sim time) waits for the reference stamped with it, "
-                   "the others use that one (an outer loop at this rate)", minimum=0.0, maximum=1e6),
+                   "running); > 0 synchronises with the node that publishes it in lockstep (see "
+                   "reference.topic_sync): the state opening each period of this rate (Hz of sim time) waits for "
+                   "the reference stamped with it, the others use that one (an outer loop at this rate)",
+                   minimum=0.0, maximum=1e6),
+        ParamSpec("reference.topic_sync", "str", "auto", "type topic with reference.topic_rate > 0: when to wait "
+                  "for the reference stamped with a state. lockstep: always (bit-reproducible runs); realtime: "
+                  "never, each state is answered at once with the latest reference, the last one held (with a "
+                  "warning after reference.topic_timeout) when the topic goes quiet; auto: as the simulator "
+                  f"steps, from its latched {topics.SIM_STATUS} (real time when it reports real-time figures, "
+                  "lockstep until a status says otherwise)", read_only=True, choices=SYNC_MODES),
         float_spec("reference.topic_timeout", 2.0, "type topic: wall seconds after which a missing synchronised "
                    "reference is an error, or a quiet free-running topic a warning", minimum=1e-3, maximum=3600.0),
     ]
@@ -126,6 +142,7 @@ class ControllerConfig:
 
 def controller_config(values: Mapping[str, Any], model: ArmModel) -> ControllerConfig:
     """Build (and so validate) the configuration the parameter values describe."""
+    parse_cpus(values["realtime.cpus"])
     law = LAWS[values["controller"]]
     options = {o.name: values[f"{law.name}.{o.name}"] for o in law.options}
     gains = law.prepare(model, {g.name: values[f"{law.name}.{g.name}"] for g in law.gains}, options)
@@ -143,6 +160,14 @@ def controller_model(values: Mapping[str, Any]) -> ArmModel:
     by ``model_mass_scale`` (one factor per link, or none)."""
     scale = values["model_mass_scale"] or None
     return load_model(values["robot"], values["robot_parameters_file"] or None, scale)
+
+
+def _at_rest(ref: Reference) -> Reference:
+    """What holding a reference means: its position, with no velocity or acceleration (a held
+    outer-loop frame would otherwise keep asking for the velocity it had when its node died)."""
+    if isinstance(ref, JointReference):
+        return JointReference(ref.q, np.zeros_like(ref.qdot), np.zeros_like(ref.qddot))
+    return CartesianReference(ref.x, np.zeros_like(ref.xdot), np.zeros_like(ref.xddot))
 
 
 @dataclass
@@ -176,6 +201,7 @@ class ControllerNode(Node):
         self._topic_references: dict[int, Reference] = {}
         self._topic_reference_wall: float | None = None   # None: none has come yet
         self._topic_reference_stale = False
+        self._sim_realtime = False                        # reference.topic_sync auto: what the simulator said
         self.commands_sent = 0
         self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
         self._reference_throttle = topics.SimTimeThrottle(self.params.values["reference.topic_rate"])
@@ -190,10 +216,13 @@ class ControllerNode(Node):
         self._state_codecs: dict[tuple[str, ...], cdr.JointStateCodec] = {}
         topics.stream_subscription(self, JointState, topics.JOINT_STATES, self._on_state, raw=True)
         topics.stream_subscription(self, JointState, topics.REFERENCE_COMMAND, self._on_reference)
+        self._cartesian_layouts: dict[int, cdr.CdrLayout] = {}     # by message size
         topics.stream_subscription(self, MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND,
-                                   self._on_cartesian_reference)
+                                   self._on_cartesian_reference, raw=True)
         self._wrench_sub: Any = None
         self._update_wrench_subscription(self.params.config.law)
+        if self.params.values["reference.topic_sync"] == "auto":
+            self.create_subscription(String, topics.SIM_STATUS, self._on_sim_status, topics.LATCHED_QOS)
         self.create_timer(WATCHDOG_PERIOD_S, self._watchdog)
 
     def _build(self, values: Mapping[str, Any]) -> ControllerConfig:
@@ -232,7 +261,7 @@ class ControllerNode(Node):
         with a warning, so that a lockstep run never stalls on it. A state waiting for its synchronised reference is
         not: the outer loop is part of the run, and its absence an error, logged once (the
         simulator then stops the run for want of a command). A free-running reference topic
-        that has gone quiet is held, with a warning."""
+        (also a synchronised one in real time) that has gone quiet is held, with a warning."""
         now, pending = time.monotonic(), self._pending
         timeout = self.params.values["reference.topic_timeout"]
         # Until the new subscription has delivered a first wrench (matching takes a moment, and
@@ -251,12 +280,44 @@ class ControllerNode(Node):
                 f"no reference on {self._reference_topic()} for the state at t = {pending.stamp * 1e-9:.3f} s "
                 f"within {timeout:g} s (reference.topic_rate = {self.params.values['reference.topic_rate']:g} Hz): "
                 "is the node that publishes it (e.g. the admittance outer loop rpp_admittance) running?")
-        free_running = self.params.config.reference is None and self.params.values["reference.topic_rate"] == 0
+        free_running = self.params.config.reference is None and not self._synchronised()
         if free_running and self._topic_reference_wall is not None and not self._topic_reference_stale \
                 and now - self._topic_reference_wall > timeout:
             self._topic_reference_stale = True
+            if self._topic_reference is not None:
+                self._topic_reference = _at_rest(self._topic_reference)
             self.get_logger().warning(f"no new reference on {self._reference_topic()} for {timeout:g} s: "
-                                      "holding the last one")
+                                      "holding the last one (at rest: its velocity and acceleration zeroed)")
+
+    def _synchronised(self) -> bool:
+        """Whether the reference topic is waited for, state by state: reference.type topic with
+        reference.topic_rate > 0, in lockstep only (reference.topic_sync). In real time a state
+        cannot wait for an outer loop without missing its deadline: the latest reference answers it."""
+        if self.params.config.reference is not None or self.params.values["reference.topic_rate"] == 0:
+            return False
+        sync = self.params.values["reference.topic_sync"]
+        return sync == "lockstep" or (sync == "auto" and not self._sim_realtime)
+
+    def _on_sim_status(self, msg: String) -> None:
+        """reference.topic_sync auto: the simulator steps in real time when its status carries the
+        real-time figures (rpp_sim's documented status). On becoming real time, a state waiting
+        for its reference is answered with the latest one."""
+        try:
+            realtime = "fresh_command_steps" in json.loads(msg.data)
+        except (ValueError, TypeError):
+            return
+        if realtime == self._sim_realtime:
+            return
+        self._sim_realtime = realtime
+        self.get_logger().info(f"the simulator steps in {'real time' if realtime else 'lockstep'}: "
+                               f"{'not ' if realtime else ''}waiting for each state's reference on "
+                               f"{self._reference_topic()}")
+        if realtime and self._topic_references:
+            self._topic_reference = self._topic_references[max(self._topic_references)]
+            self._topic_references.clear()
+        if realtime and self._pending is not None:
+            self._pending.needs_reference = False
+            self._answer_if_ready()
 
     def _reference_topic(self) -> str:
         space = self.params.values["reference.space"]
@@ -273,20 +334,44 @@ class ControllerNode(Node):
         self._take_reference(convert.time_ns(msg.header.stamp), JointReference(
             a["position"], zero if a["velocity"] is None else a["velocity"], zero if a["effort"] is None else a["effort"]))
 
-    def _on_cartesian_reference(self, msg: MultiDOFJointTrajectory) -> None:
+    def _on_cartesian_reference(self, data: bytes) -> None:
+        """A Cartesian reference as CDR bytes (an outer loop's frame every step): read at the
+        offsets of the last one laid out alike (:func:`~rpp_msgs_py.cdr.cartesian_reference_layout`),
+        else through rclpy, whose deserialisation (~0.35 ms measured here) is a third of a 1 ms step."""
         try:
-            x, xdot, xddot = convert.cartesian_arrays(msg, topics.FRAME0)
+            stamp, (x, xdot, xddot) = self._cartesian_arrays(data)
             check_reachable(self.model, x[None, :], "the Cartesian reference")  # type: ignore[arg-type]
         except (convert.MessageError, ValueError) as exc:
             self.get_logger().warning(f"dropped Cartesian reference: {exc}", throttle_duration_sec=1.0)
             return
-        self._take_reference(convert.time_ns(msg.header.stamp), CartesianReference(x, xdot, xddot))
+        self._take_reference(stamp, CartesianReference(x, xdot, xddot))
+
+    def _cartesian_arrays(self, data: bytes) -> tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """(stamp in ns, (x, xdot, xddot)) of a Cartesian reference's CDR bytes, as
+        :func:`~rpp_msgs_py.convert.cartesian_arrays` gives them; MessageError with the reason."""
+        buf = np.frombuffer(data, dtype=np.uint8)
+        layout = self._cartesian_layouts.get(buf.size)
+        if layout is None or not np.array_equal(buf[layout.keep], layout.expected):
+            try:
+                layout = self._cartesian_layouts[buf.size] = cdr.cartesian_reference_layout(data)
+            except convert.MessageError:         # e.g. big-endian CDR: rclpy reads it
+                from rclpy.serialization import deserialize_message
+                msg = deserialize_message(data, MultiDOFJointTrajectory)
+                return convert.time_ns(msg.header.stamp), convert.cartesian_arrays(msg, topics.FRAME0)
+        if layout.frame_id not in ("", topics.FRAME0):
+            raise convert.MessageError(f"frame '{layout.frame_id}' is not {topics.FRAME0}")
+        out = tuple(np.zeros(3) if where is None else np.frombuffer(data, "<f8", 3, where[0]).copy()
+                    for where in (layout.fields["x"], layout.fields["xdot"], layout.fields["xddot"]))
+        if not all(np.isfinite(a).all() for a in out):
+            raise convert.MessageError(f"not finite: {[a.tolist() for a in out]}")
+        sec, nanosec = int.from_bytes(data[4:8], "little", signed=True), int.from_bytes(data[8:12], "little")
+        return sec * 1_000_000_000 + nanosec, out  # type: ignore[return-value]
 
     def _take_reference(self, stamp: int, ref: Reference) -> None:
-        """A reference from a topic: in force at once (free-running), or kept by its stamp
-        for the state it answers (``reference.topic_rate`` > 0: lockstep with an outer loop)."""
+        """A reference from a topic: in force at once (free-running, real time), or kept by its
+        stamp for the state it answers (:meth:`_synchronised`: lockstep with an outer loop)."""
         self._topic_reference_wall, self._topic_reference_stale = time.monotonic(), False
-        if self.params.values["reference.topic_rate"] == 0:
+        if not self._synchronised():
             self._topic_reference = ref
             return
         self._topic_references[stamp] = ref
@@ -312,9 +397,8 @@ class ControllerNode(Node):
             self._answered_stamp = -1
             self._topic_references = {k: v for k, v in self._topic_references.items() if k <= stamp}
         self._last_stamp = stamp
-        synced = self.params.config.reference is None and self.params.values["reference.topic_rate"] > 0
         self._pending = _Pending(stamp, a["position"], a["velocity"],
-                                 synced and self._reference_throttle.due(stamp), time.monotonic())
+                                 self._synchronised() and self._reference_throttle.due(stamp), time.monotonic())
         self._answer_if_ready()
 
     def _answer_if_ready(self) -> None:
@@ -370,8 +454,17 @@ class ControllerNode(Node):
             self.state_pub.publish(self._state_codecs[names].encode(stamp, values))
 
 
+def placed_executor(node: Node) -> StreamExecutor:
+    """A node process's executor (``busy_wait``), once its threads, the middleware's too, are
+    placed and prioritised as its ``realtime.*`` parameters ask (:func:`rpp_sim.realtime.apply_placement`:
+    what is refused, e.g. SCHED_FIFO without CAP_SYS_NICE, is a warning and the node runs on)."""
+    for warning in apply_placement(node.params.values):   # type: ignore[attr-defined]
+        node.get_logger().warning(warning + "; the node runs on without it")
+    return StreamExecutor(busy_wait=node.params.values["busy_wait"])   # type: ignore[attr-defined]
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_node(argv, ControllerNode, lambda node: StreamExecutor(busy_wait=node.params.values["busy_wait"]))
+    return run_node(argv, ControllerNode, placed_executor)
 
 
 if __name__ == "__main__":

@@ -13,11 +13,14 @@ done in 4.1 s``.
 scenario file's header comment** (``# Report experiment 14 (section 5.5, figure 13, 14): ...``;
 "text" where the report states the result without a figure, "beyond the report" for the
 project's own scenarios), a relative link to the figure, the measured headline numbers (final
-and max |error|; for interaction runs the rest along the wall normal and the contact force,
-next to :func:`rpp_control.rest_points.predict_run`'s analytic prediction; for the adaptive
-link the final estimate next to the true values) and the report's statement (the scenario's
-``description``). ``--duration-scale`` shortens every run (for tests); the predictions are for
-the shortened run's reference, and a shortened run has not settled.
+and max |error|; for a joint PD without gravity compensation, or with g(q_d), the steady offset
+next to the balance K_P (q_d - q) = g(q) - g_c; for interaction runs the rest along the wall
+normal and the contact force, next to :func:`rpp_control.rest_points.predict_run`'s analytic
+prediction, and for force laws (P against PI) the force error f_d - h_e; for the adaptive link
+the final estimate next to the true values) and the report's statement: what the scenario
+file's header comment says the report concludes (:func:`report_statement`).
+``--duration-scale`` shortens every run (for tests); the predictions are for the shortened
+run's reference, and a shortened run has not settled.
 """
 
 from __future__ import annotations
@@ -72,6 +75,21 @@ def report_reference(path: str | Path) -> dict[str, str]:
     return {"experiment": m.group("exp"), "section": m.group("section"), "figure": figure}
 
 
+def report_statement(path: str | Path) -> str:
+    """What the scenario file's header comment says the report concludes: the comment
+    without its reference ("Report experiment 2 (section 5.1.1, figure 2):", "Beyond the
+    report:"), e.g. "the same PD without gravity compensation: a steady-state offset where
+    Kp (q_d - q) = g(q) ..."."""
+    header = header_comment(path)
+    m = _REPORT.search(header)
+    if m is not None:
+        header = header[m.end():]
+    else:
+        header = re.sub(r"^\s*beyond the report\b", "", header, flags=re.I)
+    statement = header.lstrip(" ,:;").strip()
+    return statement[:1].upper() + statement[1:]
+
+
 def _scenario_path(name: str) -> Path:
     from .scenario import scenario_dir
 
@@ -92,10 +110,14 @@ def _vec(values: Any, digits: int = 3) -> str:
 
 def headline(run: Any) -> dict[str, Any]:
     """The numbers ``index.md`` shows for a run (:class:`~rpp_control.plots.RunData`): final
-    and max |error| per axis of the law's space, max |torque|; ``rest`` (interaction: measured
-    and predicted position along the wall normal and contact force); ``pi_hat`` (adaptive
-    link: final estimate and true values). Text versions are under ``measured``/``predicted``."""
-    from .plots import predicted_rest, true_link_parameters
+    and max |error| per axis of the law's space, max |torque|; ``steady_offset`` (a joint PD
+    regulating without gravity compensation or with g(q_d): the final q_d - q and the balance
+    :func:`predicted_steady_offset`); ``rest`` (interaction: measured and predicted position
+    along the wall normal and contact force); ``force_error`` (force and parallel laws: f_d -
+    h_e along the wall normal, measured and predicted: what tells P from PI); ``pi_hat``
+    (adaptive link: final estimate and true values). Text versions are under
+    ``measured``/``predicted``."""
+    from .plots import FORCE_LAWS, predicted_rest, true_link_parameters
 
     err = np.abs(run.signals["controller_error"]["position"])
     tau = np.abs(run.signals["joint_states"]["effort"])
@@ -108,6 +130,12 @@ def headline(run: Any) -> dict[str, Any]:
         measured.append(f"final |e| {_vec(err[-1])} {units}; max |e| {_vec(err.max(axis=0))} {units}")
     if tau.size:
         out["max_torque"] = tau.max(axis=0).tolist()
+    offset = predicted_steady_offset(run)
+    if offset is not None and err.size:
+        final = run.signals["controller_error"]["position"][-1]
+        out["steady_offset"] = {"measured": final.tolist(), "predicted": offset.tolist()}
+        measured.append(f"steady offset q_d - q {_vec(final)} {units}")
+        predicted.append(f"steady offset {_vec(offset)} {units} (K_P (q_d - q) = g(q) - g_c)")
     rest = predicted_rest(run)
     q = run.signals["joint_states"]["position"]
     if rest is not None and len(q):
@@ -124,6 +152,13 @@ def headline(run: Any) -> dict[str, Any]:
                        "predicted_position": float(rest.position), "predicted_force": float(rest.force)}
         measured.append(f"rest {rest.axis} = {x_end:.6f} m, h_e = {f_end:.4g} N")
         predicted.append(f"rest {rest.axis} = {rest.position:.6f} m, h_e = {rest.force:.4g} N ({rest.law})")
+        if run.law in FORCE_LAWS:
+            f_d = np.broadcast_to(np.asarray(run.param("rpp_controller", f"{run.law}.f_d"), dtype=float).reshape(-1),
+                                  (3,))[i]
+            out["force_error"] = {"f_d": float(f_d), "measured": float(f_d - f_end),
+                                  "predicted": float(f_d - rest.force)}
+            measured.append(f"force error f_d - h_e = {f_d - f_end:.4g} N")
+            predicted.append(f"force error {f_d - rest.force:.4g} N")
     if run.adaptive and run.link and run.state_names:
         state = run.signals["controller_state"]["position"]
         truth = true_link_parameters(run)
@@ -134,6 +169,28 @@ def headline(run: Any) -> dict[str, Any]:
     out["measured"] = "; ".join(measured) or "—"
     out["predicted"] = "; ".join(predicted) or "—"
     return out
+
+
+def predicted_steady_offset(run: Any) -> np.ndarray | None:
+    """The rest error q_d - q of a joint PD regulating to a constant q_d without full gravity
+    compensation (``gravity_compensation`` none, the report's experiment 2, or desired, g(q_d)):
+    the balance K_P (q_d - q) = g(q) - g_c (g_c = 0 or g(q_d)), solved by fixed-point iteration
+    from q = q_d. None for any other run."""
+    from rpp_sim.model import load_model
+
+    compensation = run.param("rpp_controller", "joint_pd.gravity_compensation")
+    ref = run.signals["controller_reference"]["position"]
+    if run.law != "joint_pd" or compensation not in ("none", "desired") or run.space != "joint" or not len(ref) \
+            or run.param("rpp_controller", "reference.type") != "step":
+        return None
+    model = load_model(run.robot, run.param("rpp_sim", "robot_parameters_file") or None)
+    q_d = np.asarray(ref[-1], dtype=float)
+    kp = np.broadcast_to(np.asarray(run.param("rpp_controller", "joint_pd.kp"), dtype=float).reshape(-1), q_d.shape)
+    g_c = model.gravity(q_d) if compensation == "desired" else np.zeros_like(q_d)
+    error = np.zeros_like(q_d)
+    for _ in range(50):                      # g varies slowly against K_P: converges in a few steps
+        error = (model.gravity(q_d - error) - g_c) / kp
+    return error
 
 
 # --- one run (in a worker process) ---------------------------------------------------------------
@@ -211,7 +268,7 @@ def write_index(out_dir: str | Path, results: list[dict[str, Any]], duration_sca
             link = "—"
             measured = f"**{r.get('status', 'failed')}**: {r.get('error', '')}"
         lines.append(f"| {_cell(exp)} | {_cell(ref.get('figure', '—'))} | {link} | {_cell(measured)} | "
-                     f"{_cell(r.get('predicted', '—'))} | {_cell(r.get('description', ''))} |")
+                     f"{_cell(r.get('predicted', '—'))} | {_cell(r.get('statement') or r.get('description', ''))} |")
     lines.append("")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines))
@@ -284,6 +341,7 @@ def figures_command(args: argparse.Namespace) -> int:
                 result = {"name": Path(name).stem, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
                           "wall_time": float("nan")}
             result["reference"] = report_reference(_scenario_path(name))
+            result["statement"] = report_statement(_scenario_path(name))
             results.append(result)
             if result.get("status") == "done":
                 print(f"[{k}/{len(names)}] {result['name']} done in {result['wall_time']:.1f} s", flush=True)

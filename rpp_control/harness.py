@@ -32,7 +32,7 @@ import threading
 import time
 import weakref
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dataclass_field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping
 
@@ -65,6 +65,8 @@ NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.co
                 "rpp_admittance": "rpp_control.admittance_node", "rpp_recorder": "rpp_msgs_py.recorder_node"}
 #: The order nodes start in (the simulator last: it starts the run once its readers are there).
 START_ORDER = ("rpp_recorder", "rpp_controller", "rpp_admittance", "rpp_sim")
+#: A node whose death starves another one: the topic it publishes and the node that waits for it.
+WAITED_FOR = {"rpp_admittance": (topics.CARTESIAN_REFERENCE_COMMAND, "rpp_controller")}
 
 
 class RunError(RuntimeError):
@@ -76,13 +78,15 @@ class RunResult:
     """What a run produced: the bag, the simulator's final status, the wall time of the
     stepping (from t = 0 to the end, start-up excluded) and the signals as arrays (one row
     per message; t in sim seconds). ``signals`` defaults to the bag's, each read on first
-    use (:class:`RunSignals`)."""
+    use (:class:`RunSignals`). ``warnings``: what went wrong without ending the run (in real
+    time, the death of the admittance outer loop: the inner loop holds its last frame)."""
 
     scenario: Scenario
     bag: Path
     status: dict[str, Any]
     wall_time: float
     signals: Mapping[str, dict[str, np.ndarray]] = None  # type: ignore[assignment]  # None: the bag's
+    warnings: list[str] = dataclass_field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.signals is None:
@@ -133,7 +137,7 @@ class RunResult:
             "real_time_factor": sim_time / self.wall_time if self.wall_time > 0 else float("nan"),
             "final_error": err[-1].tolist(), "max_error": err.max(axis=0).tolist(),
             "max_torque": tau.max(axis=0).tolist(), "dropped_commands": self.status.get("dropped_commands", 0),
-            "bag": str(self.bag),
+            "bag": str(self.bag), **({"warnings": list(self.warnings)} if self.warnings else {}),
         }
 
 
@@ -613,6 +617,7 @@ class LiveRun:
                  timeout: float) -> None:
         self.harness, self.scenario, self.duration, self.bag = harness, scenario, duration, bag
         self.processes, self.timeout = processes, timeout
+        self.realtime = scenario.node_parameters("rpp_sim").get("mode", "lockstep") == "realtime"
         self.context = harness.context
         self.executor = StreamExecutor(context=self.context)
         self.sim_time = 0.0
@@ -620,9 +625,11 @@ class LiveRun:
         self.nodes: dict[str, Any] = {}
         self.procs: dict[str, subprocess.Popen] = {}
         self._clients: dict[tuple[str, str], Any] = {}
-        self.probe = rclpy.create_node(f"rpp_harness_probe_{os.getpid()}", context=self.context)
+        # A hidden node (leading underscore, as ros2cli's daemon): the recorder does not store its parameters.
+        self.probe = rclpy.create_node(f"_rpp_harness_probe_{os.getpid()}", context=self.context)
         self.probe.create_subscription(String, topics.SIM_STATUS, self._on_status, topics.LATCHED_QOS)
         self.errors: list[str] = []      # what the nodes logged as errors: the why of a failed run
+        self.warnings: list[str] = []    # what went wrong without ending the run (RunResult.warnings)
         self._output: dict[str, _OutputTail] = {}     # the last lines each node process printed
         self.on_status: Callable[[dict[str, Any]], None] | None = None   # called with every status
         self.probe.create_subscription(Log, topics.ROSOUT, self._on_log, 100)
@@ -727,10 +734,19 @@ class LiveRun:
                 self._await_final_status()        # its last status may still be on its way
             if name == "rpp_sim" and self.finished:
                 continue                          # the simulator ends the run
-            said = (tail.text() if tail is not None else "").strip()
             reached = max(self.sim_time, float(self.status.get("t", 0.0)))    # (the last periodic status)
-            raise self._failure(f"node {name} {_exit_reason(proc.returncode)} before the run ended (sim time "
-                                f"{reached:.3f} s){self._bag_hint(name)}"
+            topic, reader = WAITED_FOR.get(name, ("", ""))
+            starves = f" (publisher of {topic}, which {reader} waits for)" if topic else ""
+            if name == "rpp_admittance" and self.realtime:
+                # Real time: the inner loop holds the last compliant frame (and warns); the run goes on.
+                if not any(w.startswith(f"node {name} ") for w in self.warnings):
+                    self.warnings.append(f"node {name}{starves} {_exit_reason(proc.returncode)} at sim time "
+                                         f"{reached:.3f} s; in real time the run went on, {reader} holding "
+                                         f"the last reference on {topic}")
+                continue
+            said = (tail.text() if tail is not None else "").strip()
+            raise self._failure(f"node {name}{starves} {_exit_reason(proc.returncode)} before the run ended (sim "
+                                f"time {reached:.3f} s){self._bag_hint(name)}"
                                 + (f"; its last output:\n{said[-3000:]}" if said else ""))
         if time.monotonic() - self._started > self.timeout:
             raise RunError(f"run of '{self.scenario.name}' did not finish within {self.timeout:g} s wall time "
@@ -809,7 +825,8 @@ class LiveRun:
                 self.executor.spin_once(timeout_sec=0.01)
             recorder.take_all()   # e.g. the controller's last error, published after the last command
         self.close()
-        return RunResult(self.scenario, self.bag, dict(self.status), wall, _run_signals(self.bag))
+        return RunResult(self.scenario, self.bag, dict(self.status), wall, _run_signals(self.bag),
+                         list(self.warnings))
 
     def _wait_recorder_drained(self) -> None:
         self.executor.spin_once(timeout_sec=0.0)

@@ -242,17 +242,25 @@ def load_run(bag: str | Path, scenario: Any = None, *,
              signals: dict[str, dict[str, np.ndarray]] | None = None) -> RunData:
     """Read a run's bag. ``scenario`` (a Scenario, name or path) supplies the description and
     parameters where the bag's metadata does not; ``signals``, when the caller already has
-    them (a :class:`~rpp_control.harness.RunResult`'s), saves reading them again."""
+    them (a :class:`~rpp_control.harness.RunResult`'s), saves reading them again. A bag
+    that is truncated or whose bytes do not read back (a chunk failing its CRC) raises
+    :class:`~rpp_msgs_py.bag.BagError`, one line with the recovery command."""
     from rpp_msgs_py import topics
-    from rpp_msgs_py.bag import read_bag
+    from rpp_msgs_py.bag import BagError, read_bag
 
-    from .harness import load_signals
+    from .harness import RunError, load_signals
     from .scenario import Scenario
 
     bag = Path(bag)
     if not bag.is_file():
         raise FileNotFoundError(f"no bag {bag}")
-    signals = signals if signals is not None else load_signals(bag)
+    if signals is None:
+        try:
+            signals = load_signals(bag)
+        except RunError as error:        # the bag's own error, rather than the harness's wrapping of it
+            if isinstance(error.__cause__, BagError):
+                raise error.__cause__ from None
+            raise
     side = read_bag(bag, topics=[topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE, topics.EE_POSE,
                                  topics.PARAMETER_EVENTS, topics.ROBOT_DESCRIPTION])
 
@@ -682,7 +690,8 @@ def add_plot_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPars
 
 
 def plot_main(argv: list[str]) -> int:
-    """``rpp plot BAG [-o FILE]``: write the figure; 0 on success, 1 if the bag cannot be read,
+    """``rpp plot BAG [-o FILE]``: write the figure; 0 on success, 1 if the bag cannot be read
+    (one ``rpp plot: error:`` line; for a truncated or corrupt bag, with the recovery command),
     2 for bad arguments."""
     parser = add_plot_arguments(argparse.ArgumentParser(prog="rpp plot", description="plot a run's bag as the "
                                                         "report's figure grid"))
@@ -696,12 +705,17 @@ def plot_command(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in FORMATS:
         print(f"rpp plot: error: {out}: the extension must be one of {', '.join(FORMATS)}", file=sys.stderr)
         return 2
+    from rpp_msgs_py.bag import BagError
+
     try:
         fig = plot_run(bag, args.scenario)
     except FileNotFoundError as exc:
         print(f"rpp plot: error: {exc}", file=sys.stderr)
         return 2
-    except Exception as exc:              # RunError (unreadable bag) and the like
+    except BagError as exc:               # truncated or corrupt: the message carries the recovery command
+        print(f"rpp plot: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:              # RunError (a bag the harness cannot read) and the like
         print(f"rpp plot: error: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     save_figure(fig, out, dpi=args.dpi)

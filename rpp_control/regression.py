@@ -14,10 +14,11 @@ state and after every switch or re-seeding gain change, the reference from the g
 - ``/rpp/contact_wrench`` for laws that read h_e (the wrench stamped like the state; when
   none was recorded, the last one, as the node's watchdog does);
 - ``/rpp/reference_command`` and ``/rpp/cartesian_reference_command`` for ``reference.type:
-  topic``: synchronised (``reference.topic_rate`` > 0, lockstep with an outer loop such as
-  rpp_admittance) the reference stamped like the state that opens each period, exactly as the
-  node; free-running (rate 0) the last reference the recorder received before the command was
-  sent, an approximation of what the node had received;
+  topic``: synchronised (``reference.topic_rate`` > 0 in lockstep, with an outer loop such as
+  rpp_admittance: ``reference.topic_sync``) the reference stamped like the state that opens each
+  period, exactly as the node; free-running (rate 0, or the simulator in real time) the last
+  reference the recorder received before the command was sent, an approximation of what the
+  node had received;
 - live parameter changes of ``/rpp_controller`` recorded on /parameter_events, applied in the
   order the node made them: a change whose event was sent (publish time) before a command
   was in force for it. The node is single-threaded, so this order is exact.
@@ -45,13 +46,13 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import yaml
 from geometry_msgs.msg import WrenchStamped
-from mcap.reader import make_reader
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from rpp_msgs_py import cdr, convert, topics
-from rpp_msgs_py.bag import BagError, open_summary, read_metadata, read_parameter_changes, run_metadata_from_records
+from rpp_msgs_py.bag import (BagError, iter_bag_messages, open_summary, read_metadata, read_parameter_changes,
+                             run_metadata_from_records)
 
 from .controller_node import controller_config, controller_model, parameter_specs
 from .laws import RobotState
@@ -132,6 +133,14 @@ def parse_overrides(overrides: Iterable[str]) -> dict[str, Any]:
     return out
 
 
+def _simulator_steps_in_real_time(run: Mapping[str, Any]) -> bool:
+    """Whether the recorded simulator stepped in real time (its recorded ``mode``, else the scenario's)."""
+    recorded = run["parameters"].get("/rpp_sim")
+    if recorded is None:
+        recorded = ((run["scenario"] or {}).get("rpp_sim") or {}).get("ros__parameters") or {}
+    return recorded.get("mode", "lockstep") == "realtime"
+
+
 def _start_values(run: Mapping[str, Any], notes: list[str]) -> dict[str, Any]:
     """The controller's start-up parameter values: the recorded ones, else the scenario's."""
     recorded = run["parameters"].get(CONTROLLER_NODE)
@@ -187,13 +196,15 @@ class _Command:
 
 
 def _read_inputs(path: Path) -> dict[str, list[tuple[int, int, bytes]]]:
-    """(log_time, publish_time, bytes) per input topic, in log-time order."""
+    """(log_time, publish_time, bytes) per input topic, in log-time order. Every chunk is
+    checked against its CRC first: a damaged bag raises :class:`~rpp_msgs_py.bag.BagError`
+    naming the chunk, with the recovery command."""
     out: dict[str, list[tuple[int, int, bytes]]] = {topic: [] for topic in INPUT_TOPICS}
     with open(path, "rb") as stream:
-        summary = open_summary(stream, path)
+        summary = open_summary(stream, path, check_chunks=True)
         present = [c.topic for c in summary.channels.values() if c.topic in out]
         if present:
-            for _, channel, message in make_reader(stream).iter_messages(topics=present, log_time_order=True):
+            for _, channel, message in iter_bag_messages(stream, path, topics=present, log_time_order=True):
                 out[channel.topic].append((message.log_time, message.publish_time, message.data))
     return out
 
@@ -231,7 +242,8 @@ def _topic_references(inputs: Mapping[str, list[tuple[int, int, bytes]]], cfg: _
 def check_bag(bag: str | Path, overrides: Sequence[str] = ()) -> RegressionReport:
     """Recompute the recorded run's commands with a fresh controller (see the module
     docstring) and compare. Raises :class:`RegressionError` (a ``ValueError``) when the
-    bag cannot be checked, :class:`~rpp_msgs_py.bag.BagError` when it is not a complete bag."""
+    bag cannot be checked, :class:`~rpp_msgs_py.bag.BagError` (one line, with the recovery
+    command) when it is not a complete bag or its bytes do not read back."""
     path = Path(bag)
     notes: list[str] = []
     run = run_metadata_from_records(read_metadata(path))
@@ -269,9 +281,13 @@ def check_bag(bag: str | Path, overrides: Sequence[str] = ()) -> RegressionRepor
     first_difference: float | None = None
     max_diff = np.zeros(model.nq)
     free_running_used = False
+    sim_realtime = _simulator_steps_in_real_time(run)
     for _, _, data in inputs[topics.JOINT_STATES]:
         stamp, a = codec.arrays(data)
-        synced = cfg.config.reference is None and cfg.values["reference.topic_rate"] > 0
+        # As ControllerNode._synchronised: waited for in lockstep only (reference.topic_sync).
+        sync = cfg.values["reference.topic_sync"]
+        synced = (cfg.config.reference is None and cfg.values["reference.topic_rate"] > 0
+                  and (sync == "lockstep" or (sync == "auto" and not sim_realtime)))
         needs_reference = synced and throttle.due(stamp)
         queue = commands.get(stamp)
         if not queue:
@@ -353,7 +369,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    """Print the report: exit code 0 when identical, 1 when different, 2 when the bag cannot be checked."""
+    """Print the report: exit code 0 when identical, 1 when different, 2 when the bag cannot be
+    checked (then one ``error:`` line on stderr: for a damaged bag, the recovery command)."""
     try:
         report = check_bag(args.bag, list(args.set))
     except (BagError, RegressionError, OSError) as error:

@@ -12,6 +12,9 @@ h_i = K (x - x_w) whichever side the environment is on, and at rest:
 
 A prediction that leaves the end effector on the free side of the wall means no contact:
 then it rests where its reference (and, for force laws, K_F f_d) puts it, with no force.
+A PI law that cannot reach h_i = f_d (no contact, or the anti-windup clamp too tight) rests
+as the P law does with its integral term at the clamp, K_I integral = +-integral_limit: the
+force error keeps one sign, so the integral winds up to the limit (control-laws.md, 5.8).
 :func:`predict_rest` is pure numpy; :func:`predict_run` reads a scenario through the
 nodes' own parameter specs (and so imports them).
 """
@@ -98,6 +101,14 @@ def predict_rest(law: str, gains: Mapping[str, Any], *, wall: Mapping[str, Any],
         base = float((x_r if law == "force" else x_d)[i])  # type: ignore[index]
         k_f, k_i, f_d = (_axis_gain(gains, key, i) for key in ("kf", "ki", "f_d"))
         if k_i > 0:
-            return rest(base + k_f * f_d, x_w + f_d / k)
+            limit = _axis_gain(gains, "integral_limit", i)
+            # f_e = f_d is reachable: f_d pushes into the environment (or is 0 with the base inside it)
+            if k > 0 and (outside * f_d > 0 or (f_d == 0 and outside * (base - x_w) > 0)):
+                needed = x_w + f_d / k - base            # the K_I integral at x = x_w + f_d / K (f_e = f_d)
+                if abs(needed) <= limit:
+                    return RestPrediction(law, wall["axis"], x_w + f_d / k, f_d)
+                base += float(np.clip(needed, -limit, limit))   # clamped: the P law on the shifted base
+            else:
+                base += float(np.sign(f_d)) * limit      # f_e never reaches f_d: wound up to the clamp
         return rest(base + k_f * f_d, (base + k_f * f_d + k_f * k * x_w) / (1.0 + k_f * k))
     return None

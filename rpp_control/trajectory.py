@@ -225,23 +225,58 @@ def check_reachable(model: "RppModel", points: Array, what: str = "reference") -
                      f"[{model.q_min[j]:g}, {model.q_max[j]:g}]: outside the workspace")
 
 
+def _segment_points(a: Array, b: Array) -> Array:
+    """The points of the straight segment a-b (frame 0) that decide whether all of it is
+    reachable (:func:`check_reachable` on them is exact for the whole segment): z and the
+    largest radius are extreme at its ends, the smallest radius (the workspace's inner hole)
+    at its point closest to joint 1's axis, and theta1 = atan2(y, x), monotonic along a line
+    that misses the axis, is extreme at its ends unless the segment crosses the half-plane
+    y = 0, x < 0, where theta1 = +-pi (past the joint-1 limits): that crossing is added."""
+    d = b - a
+    dxy = float(d[:2] @ d[:2])
+    s = float(np.clip(-(a[:2] @ d[:2]) / dxy, 0.0, 1.0)) if dxy > 0 else 0.0
+    points = [a, b, a + s * d]
+    if min(a[1], b[1]) < 0.0 < max(a[1], b[1]):
+        cross = a + a[1] / (a[1] - b[1]) * d
+        if cross[0] < 0.0:
+            points.append(np.array([cross[0], 0.0, cross[2]]))
+    return np.array(points)
+
+
+def _corners(lo: Array, hi: Array) -> Array:
+    """The 8 corners of the axis-aligned box [lo, hi] (frame 0)."""
+    return np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def _box_points(lo: Array, hi: Array) -> Array:
+    """The points of the axis-aligned box [lo, hi] (frame 0) that decide whether all of it is
+    reachable: the 8 corners (the extremes of z, of the largest radius and, for a box away
+    from the half-plane y = 0, x < 0, of theta1), the point closest to joint 1's axis (the
+    smallest radius: the inner hole) and, for a box meeting that half-plane, a point on it
+    (theta1 = pi)."""
+    nearest = np.array([np.clip(0.0, lo[0], hi[0]), np.clip(0.0, lo[1], hi[1]), lo[2]])
+    points = [_corners(lo, hi), nearest[None, :]]
+    if lo[0] < 0.0 and lo[1] <= 0.0 <= hi[1]:
+        points.append(np.array([[lo[0], 0.0, lo[2]]]))
+    return np.vstack(points)
+
+
 def _operational_path(gen: ReferenceGenerator) -> Array:
-    """Positions an operational-space reference passes through, densely enough to check
-    reachability: polynomial segments are straight lines (200 points each), a square
-    wave takes the corners of its box, a sinusoid fills its box (a 9 x 9 x 9 grid)."""
+    """Positions of an operational-space reference that decide, exactly, whether all it
+    passes through is reachable: a step's two values, for each polynomial segment (a
+    straight line) :func:`_segment_points`, a square wave's corners (the only values it
+    takes), and for a sinusoid and a square-acceleration swing, which fill their box,
+    :func:`_box_points`."""
     if isinstance(gen, Step):
         return np.array([gen.q_initial, gen.q_final])
     if isinstance(gen, PolynomialThroughWaypoints):
-        s = np.linspace(0.0, 1.0, 200)[:, None]
-        return np.vstack([a + s * (b - a) for a, b in zip(gen.waypoints[:-1], gen.waypoints[1:])])
+        return np.vstack([_segment_points(a, b) for a, b in zip(gen.waypoints[:-1], gen.waypoints[1:])])
     if isinstance(gen, SquareAcceleration):
-        levels01 = np.linspace(0.0, 1.0, 9)
-        grid = np.stack(np.meshgrid(levels01, levels01, levels01, indexing="ij"), axis=-1).reshape(-1, 3)
-        return gen.offset + grid * gen.amplitude * (2.0 * np.pi / np.maximum(gen.omega, 1e-9)) ** 2 / 16.0
+        swing = gen.amplitude * (2.0 * np.pi / np.maximum(gen.omega, 1e-9)) ** 2 / 16.0
+        return _box_points(np.minimum(gen.offset, gen.offset + swing), np.maximum(gen.offset, gen.offset + swing))
     assert isinstance(gen, (Sinusoid, SquareWave))
-    levels = np.linspace(-1.0, 1.0, 9) if isinstance(gen, Sinusoid) else np.array([-1.0, 1.0])
-    grid = np.stack(np.meshgrid(levels, levels, levels, indexing="ij"), axis=-1).reshape(-1, 3)
-    return gen.offset + grid * gen.amplitude
+    lo, hi = gen.offset - np.abs(gen.amplitude), gen.offset + np.abs(gen.amplitude)
+    return _corners(lo, hi) if isinstance(gen, SquareWave) else _box_points(lo, hi)
 
 
 def make_reference(cfg: Mapping[str, Any], n: int, q_min: Array | None = None, q_max: Array | None = None,

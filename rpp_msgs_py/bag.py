@@ -32,6 +32,7 @@ needs no rclpy; rclpy is imported lazily by :func:`read_bag` to deserialize.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import importlib
 import json
@@ -91,9 +92,46 @@ class BagError(ValueError):
 
 
 def recovery_hint(path: str | Path) -> str:
-    """The command that repairs a truncated bag (see :func:`recover`)."""
+    """The command that repairs a truncated or corrupt bag (see :func:`recover`)."""
     out = Path(path).with_name(Path(path).stem + "_recovered.mcap")
     return f"rpp bag recover {path} {out}"
+
+
+def corrupt_bag_error(path: str | Path, why: object) -> BagError:
+    """The one-line error for a bag whose bytes do not read back: the file, what failed
+    (an exception is shown as its type and message) and the command that keeps its intact chunks."""
+    if isinstance(why, BaseException):
+        why = f"{type(why).__name__}: {why}" if str(why) else type(why).__name__
+    reason = " ".join(str(why).split())
+    return BagError(f"{path} is corrupt ({reason}); recover its intact chunks with: {recovery_hint(path)}")
+
+
+#: What the mcap reader, the record parsers, the decompressors and rclpy's deserializer raise
+#: on bytes that are not what was written (mcap's CRCValidationError is a ValueError, rclpy's
+#: RMWError a RuntimeError).
+_DECODE_ERRORS = (McapError, struct.error, EOFError, ValueError, RuntimeError, KeyError, IndexError, zlib.error)
+
+
+@contextlib.contextmanager
+def reading_bag(path: str | Path) -> Iterator[None]:
+    """Turn a decode error met while reading ``path`` into :func:`corrupt_bag_error`, so
+    that every reader of a damaged bag ends with the same one line and the recovery
+    command instead of a traceback; a :class:`BagError` passes as it is."""
+    try:
+        yield
+    except BagError:
+        raise
+    except _DECODE_ERRORS as error:
+        raise corrupt_bag_error(path, error) from error
+
+
+def iter_bag_messages(stream: IO[bytes], path: str | Path, **options: Any) -> Iterator[tuple[Any, Channel, Message]]:
+    """mcap's ``iter_messages(**options)`` on an open bag, with every chunk read checked
+    against its CRC and the file's decode errors raised as :func:`corrupt_bag_error`. Only
+    the reading is guarded: what the caller does with a message (deserializing it) raises
+    its own errors, since a recorded message that does not deserialize is no damaged file."""
+    with reading_bag(path):
+        yield from make_reader(stream, validate_crcs=True).iter_messages(**options)
 
 
 def share_directory(package: str) -> Path:
@@ -647,8 +685,8 @@ class BagWriter:
 
 def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message | Metadata]:
     """Schema, Channel, Message and Metadata records of an MCAP data section, in file
-    order, up to DataEnd or the first record cut short or failing its chunk CRC (a
-    killed writer)."""
+    order, up to DataEnd or the first record cut short (a killed writer). A whole chunk
+    failing its CRC (bytes damaged in place) is skipped, and the chunks after it still read."""
     records = StreamReader(source, emit_chunks=True).records
     while True:
         try:
@@ -662,8 +700,8 @@ def _complete_records(source: IO[bytes]) -> Iterator[Schema | Channel | Message 
         if isinstance(record, Chunk):
             try:
                 inner = breakup_chunk(record, validate_crc=True)
-            except (McapError, ValueError, struct.error):  # partial chunk: CRC mismatch or short record
-                return
+            except (McapError, ValueError, struct.error):  # damaged chunk: CRC mismatch or short record
+                continue
             yield from (r for r in inner if isinstance(r, (Schema, Channel, Message)))
         elif isinstance(record, (Schema, Channel, Message, Metadata)):
             yield record
@@ -673,7 +711,9 @@ def recover(
     path_in: str | Path, path_out: str | Path, *, chunk_size: int = DEFAULT_CHUNK_SIZE
 ) -> dict[str, int]:
     """Rewrite a truncated MCAP bag (recorder killed: no summary or footer, maybe a
-    partial chunk) as a complete file with every message of its complete chunks.
+    partial chunk) or a corrupt one (a chunk failing its CRC) as a complete file with
+    every message of its complete, intact chunks. Messages of a channel whose Channel
+    record was in a damaged chunk are lost with it.
 
     Schemas, channel metadata, timestamps, message bytes and the Metadata records
     (the run's scenario and parameters) are copied as they are; the summary and the
@@ -696,7 +736,9 @@ def recover(
                     if record.name != ROSBAG2_METADATA:  # rebuilt at close
                         bag.add_metadata(record.name, record.metadata)
                 elif isinstance(record, Channel):
-                    schema = schemas[record.schema_id]
+                    schema = schemas.get(record.schema_id)
+                    if schema is None:          # its Schema record was in a damaged chunk
+                        continue
                     bag.add_topic(
                         record.topic,
                         schema.name,
@@ -705,7 +747,7 @@ def recover(
                         definition=schema.data.decode("utf-8"),
                     )
                     topics[record.id] = record.topic
-                else:
+                elif record.channel_id in topics:
                     bag.write(
                         topics[record.channel_id],
                         record.data,
@@ -718,28 +760,35 @@ def recover(
 def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str, list[tuple[int, Any]]]:
     """Messages of a complete bag as ``{topic: [(log_time_ns, message), ...]}`` in
     log-time order, deserialized with rclpy into the generated message classes.
-    Every channel (of ``topics``, if given) has an entry, possibly empty."""
+    Every channel (of ``topics``, if given) has an entry, possibly empty. Raises
+    :class:`BagError` for a bag that is not complete or whose records do not read back
+    (chunk CRCs are checked), ``LookupError`` for a type whose Python class is not installed."""
     from rclpy.serialization import deserialize_message
 
     with open(path, "rb") as stream:
-        reader = make_reader(stream)
-        summary = reader.get_summary()
-        if summary is None:
-            raise ValueError(f"{path} has no summary; run recover() on it first")
+        summary = open_summary(stream, path)
         wanted = set(topics) if topics is not None else None
         result: dict[str, list[tuple[int, Any]]] = {
             c.topic: [] for c in summary.channels.values() if wanted is None or c.topic in wanted
         }
         classes = {schema.id: message_class(schema.name) for schema in summary.schemas.values()}
-        for schema, channel, message in reader.iter_messages(topics=list(result)):
+        for schema, channel, message in iter_bag_messages(stream, path, topics=list(result)):
             value = deserialize_message(message.data, classes[schema.id])
             result[channel.topic].append((message.log_time, value))
     return result
 
 
-def open_summary(stream: IO[bytes], path: str | Path) -> Any:
+# Footer record: opcode, record length, summary start, summary offset start, summary CRC.
+_FOOTER = struct.Struct("<BQQQI")
+# The bytes of the footer the summary CRC covers: all but the CRC itself.
+_FOOTER_CRC_COVERED = _FOOTER.size - 4
+
+
+def open_summary(stream: IO[bytes], path: str | Path, *, check_chunks: bool = False) -> Any:
     """The summary of a complete bag, or :class:`BagError` with a one-line reason: not
-    MCAP, or cut short / corrupt (then with the command that recovers it)."""
+    MCAP, or cut short / corrupt (then with the command that recovers it). The summary
+    section is checked against the footer's CRC; with ``check_chunks``, every chunk
+    against its own (:func:`verify_chunks`)."""
     size = stream.seek(0, 2)
     stream.seek(0)
     head = stream.read(len(MCAP_MAGIC))
@@ -748,9 +797,10 @@ def open_summary(stream: IO[bytes], path: str | Path) -> Any:
     stream.seek(max(0, size - len(MCAP_MAGIC)))
     tail = stream.read(len(MCAP_MAGIC))
     stream.seek(0)
-    if size < 2 * len(MCAP_MAGIC) or tail != MCAP_MAGIC:
+    if size < 2 * len(MCAP_MAGIC) + _FOOTER.size or tail != MCAP_MAGIC:
         raise BagError(f"{path} is truncated ({size} bytes, no MCAP footer at the end: was its recorder killed?); "
                        f"recover its complete chunks with: {recovery_hint(path)}")
+    _check_summary_crc(stream, path, size)
     try:
         summary = make_reader(stream).get_summary()
     except (McapError, ValueError, struct.error, EOFError) as error:
@@ -759,8 +809,90 @@ def open_summary(stream: IO[bytes], path: str | Path) -> Any:
         why = "no summary section"
     stream.seek(0)
     if summary is None:
-        raise BagError(f"{path} is corrupt ({why}); recover its complete chunks with: {recovery_hint(path)}")
+        raise corrupt_bag_error(path, why)
+    if check_chunks:
+        verify_chunks(stream, path, summary)
     return summary
+
+
+def _check_summary_crc(stream: IO[bytes], path: str | Path, size: int) -> None:
+    """The footer is a Footer record and, when it carries a summary CRC (0: none), the
+    summary section and the footer's fields match it (a few kB: the summary repeats only
+    schemas, channels, statistics and indexes)."""
+    footer_start = size - len(MCAP_MAGIC) - _FOOTER.size
+    stream.seek(footer_start)
+    opcode, _, summary_start, _, summary_crc = _FOOTER.unpack(stream.read(_FOOTER.size))
+    stream.seek(0)
+    if opcode != Opcode.FOOTER:
+        raise corrupt_bag_error(path, "no Footer record before the closing magic")
+    if summary_crc == 0:
+        return
+    start = summary_start or footer_start
+    if not len(MCAP_MAGIC) <= start <= footer_start:
+        raise corrupt_bag_error(path, f"the footer puts the summary at offset {summary_start}, outside the file")
+    stream.seek(start)
+    crc = zlib.crc32(stream.read(footer_start + _FOOTER_CRC_COVERED - start))
+    stream.seek(0)
+    if crc != summary_crc:
+        raise corrupt_bag_error(path, f"the summary section at offset {start} fails its CRC")
+
+
+def verify_chunks(stream: IO[bytes], path: str | Path, summary: Any) -> int:
+    """Check every chunk the summary indexes: a whole Chunk record where the index says,
+    whose records match the CRC written with them. One pass over the chunks (not their
+    message indexes): 25-60 ms for a 120 s run's 62 MB bag in the page cache. Returns the
+    number checked; raises :func:`corrupt_bag_error` naming the first bad chunk's offset."""
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        stream.seek(index.chunk_start_offset)
+        chunk_records(stream.read(index.chunk_length), index.chunk_start_offset, path)
+    stream.seek(0)
+    return len(summary.chunk_indexes)
+
+
+# Chunk record up to its compression name: opcode, length, start, end, uncompressed size, CRC, name length.
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
+
+
+def chunk_records(block: bytes, at: int, path: str | Path) -> memoryview | bytes:
+    """The uncompressed records of the Chunk record at the start of ``block`` (read from
+    offset ``at`` of ``path``), checked against the chunk's CRC (0: none written);
+    :func:`corrupt_bag_error` for a record that is not a whole chunk or fails it."""
+    def corrupt(why: object) -> BagError:
+        return corrupt_bag_error(path, f"the chunk at offset {at} {why}")
+
+    if len(block) < _CHUNK_HEAD.size:
+        raise corrupt("is cut short")
+    opcode, _, _, _, uncompressed_size, crc, name_length = _CHUNK_HEAD.unpack_from(block, 0)
+    if opcode != Opcode.CHUNK:
+        raise corrupt(f"is not a Chunk record (opcode {opcode:#04x})")
+    pos = _CHUNK_HEAD.size + name_length
+    if pos + 8 > len(block):
+        raise corrupt("is cut short")
+    compression = bytes(block[_CHUNK_HEAD.size:pos]).decode(errors="replace")
+    (length,) = struct.unpack_from("<Q", block, pos)
+    if pos + 8 + length > len(block):
+        raise corrupt("is cut short")
+    data = memoryview(block)[pos + 8:pos + 8 + length]
+    try:
+        if compression == "":
+            records: memoryview | bytes = data
+        elif compression == "zstd":
+            import zstandard
+
+            records = zstandard.decompress(data, uncompressed_size)
+        elif compression == "lz4":
+            import lz4.frame
+
+            records = lz4.frame.decompress(data)
+        else:
+            raise BagError(f"{path}: unsupported chunk compression {compression!r} (chunk at offset {at})")
+    except BagError:
+        raise
+    except Exception as error:  # noqa: BLE001 - each decompressor has its own error types
+        raise corrupt(f"does not decompress ({type(error).__name__}: {error})") from error
+    if crc and zlib.crc32(records) != crc:
+        raise corrupt("fails its CRC")
+    return records
 
 
 def parameters_metadata(values: Mapping[str, Any], **reserved: int) -> dict[str, str]:
@@ -786,7 +918,8 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     name wins, as rosbag2 does with ``rosbag2``). Raises :class:`BagError`."""
     with open(path, "rb") as stream:
         open_summary(stream, path)
-        return {record.name: dict(record.metadata) for record in make_reader(stream).iter_metadata()}
+        with reading_bag(path):
+            return {record.name: dict(record.metadata) for record in make_reader(stream).iter_metadata()}
 
 
 def run_metadata_from_records(records: Mapping[str, Mapping[str, str]]) -> dict[str, Any]:
@@ -849,7 +982,7 @@ def read_parameter_changes(path: str | Path, node: str | None = None) -> list[Pa
         summary = open_summary(stream, path)
         if not any(c.topic == "/parameter_events" for c in summary.channels.values()):
             return []
-        for _, _, message in make_reader(stream).iter_messages(topics=["/parameter_events"]):
+        for _, _, message in iter_bag_messages(stream, path, topics=["/parameter_events"]):
             event = deserialize_message(message.data, ParameterEvent)
             if node is not None and event.node != node:
                 continue
@@ -861,9 +994,8 @@ def read_parameter_changes(path: str | Path, node: str | None = None) -> list[Pa
 
 # --- raw messages chunk by chunk (reading a run back into arrays) ---------------------
 
-_CHUNK_HEADER = struct.Struct("<BQQQQI")   # opcode, length, start, end, uncompressed size, crc
 _MESSAGE_INDEX_HEADER = struct.Struct("<BQHI")   # opcode, length, channel id, entries' byte length
-_OPCODE_CHUNK, _OPCODE_MESSAGE, _OPCODE_MESSAGE_INDEX = 0x06, 0x05, 0x07
+_OPCODE_MESSAGE, _OPCODE_MESSAGE_INDEX = 0x05, 0x07
 #: Bytes of a Message record before its data (opcode, length, channel, sequence, log and publish time).
 _MESSAGE_DATA_OFFSET = 31
 _FALLBACK_BATCH = 4096
@@ -938,7 +1070,12 @@ class RawBagReader:
     def batches(self, topics: Sequence[str]) -> Iterator[RawMessages]:
         """The messages of ``topics``, a chunk at a time in file order (one RawMessages per
         topic and chunk), each chunk's in log-time order (ties in file order, as read_bag
-        orders them); a bag without chunk indexes gives its messages in file order."""
+        orders them); a bag without chunk indexes gives its messages in file order. Each
+        chunk read is checked against its CRC: a damaged one raises :func:`corrupt_bag_error`."""
+        with reading_bag(self.path):
+            yield from self._batches(topics)
+
+    def _batches(self, topics: Sequence[str]) -> Iterator[RawMessages]:
         import numpy as np
 
         wanted = {cid: c.topic for cid, c in self.summary.channels.items() if c.topic in set(topics)}
@@ -955,8 +1092,9 @@ class RawBagReader:
             self._stream.seek(index.chunk_start_offset)
             block = self._stream.read(index.chunk_length + index.message_index_length)
             if len(block) < index.chunk_length + index.message_index_length:
-                raise BagError(f"{self.path}: chunk at {index.chunk_start_offset} is cut short")
-            records = np.frombuffer(self._chunk_records(block, index.chunk_start_offset), dtype=np.uint8)
+                raise corrupt_bag_error(self.path, f"the chunk at offset {index.chunk_start_offset} is cut short")
+            records = np.frombuffer(chunk_records(block[:index.chunk_length], index.chunk_start_offset, self.path),
+                                    dtype=np.uint8)
             if indexed:
                 located = self._indexed(block, index, wanted)
             else:
@@ -971,43 +1109,21 @@ class RawBagReader:
                     order = np.argsort(log_times, kind="stable")
                     offsets, log_times = offsets[order], log_times[order]
                 if offsets.min() < 0 or offsets.max() + _MESSAGE_DATA_OFFSET > records.size:
-                    raise BagError(f"{self.path}: the message index of the chunk at {index.chunk_start_offset} "
-                                   "points outside it")
+                    raise corrupt_bag_error(self.path, f"the message index of the chunk at offset "
+                                            f"{index.chunk_start_offset} points outside it")
                 head = records[offsets[:, None] + np.arange(_MESSAGE_DATA_OFFSET)]
                 if (head[:, 0] != _OPCODE_MESSAGE).any() or (
                         np.ascontiguousarray(head[:, 9:11]).view("<u2")[:, 0] != channel_id).any():
-                    raise BagError(f"{self.path}: the message index of the chunk at {index.chunk_start_offset} "
-                                   "does not point at its channel's messages")
+                    raise corrupt_bag_error(self.path, f"the message index of the chunk at offset "
+                                            f"{index.chunk_start_offset} does not point at its channel's messages")
                 lengths = np.ascontiguousarray(head[:, 1:9]).view("<u8")[:, 0].astype(np.int64)
                 starts = offsets + _MESSAGE_DATA_OFFSET
                 sizes = lengths - (_MESSAGE_DATA_OFFSET - 9)
                 if (sizes < 0).any() or (starts + sizes > records.size).any():
-                    raise BagError(f"{self.path}: a message of the chunk at {index.chunk_start_offset} overruns it")
+                    raise corrupt_bag_error(self.path, f"a message of the chunk at offset {index.chunk_start_offset} "
+                                            "overruns it")
                 publish_times = np.ascontiguousarray(head[:, 23:31]).view("<u8")[:, 0].astype(np.int64)
                 yield RawMessages(wanted[channel_id], records, starts, sizes, log_times, publish_times)
-
-    def _chunk_records(self, block: bytes, at: int) -> bytes:
-        """The uncompressed records of the Chunk record at the start of ``block``."""
-        opcode, _, _, _, uncompressed_size, _ = _CHUNK_HEADER.unpack_from(block, 0)
-        if opcode != _OPCODE_CHUNK:
-            raise BagError(f"{self.path}: no chunk at offset {at} where the chunk index says")
-        pos = _CHUNK_HEADER.size
-        (name_length,) = struct.unpack_from("<I", block, pos)
-        compression = block[pos + 4:pos + 4 + name_length].decode()
-        pos += 4 + name_length
-        (length,) = struct.unpack_from("<Q", block, pos)
-        data = block[pos + 8:pos + 8 + length]
-        if compression == "":
-            return data
-        if compression == "zstd":
-            import zstandard
-
-            return zstandard.decompress(data, uncompressed_size)
-        if compression == "lz4":
-            import lz4.frame
-
-            return lz4.frame.decompress(data)
-        raise BagError(f"{self.path}: unsupported chunk compression {compression!r}")
 
     def _indexed(self, block: bytes, index: Any, wanted: Mapping[int, str]) -> dict[int, tuple[Any, Any]]:
         """(offsets in the records, log times) of the wanted channels' messages, from the
@@ -1021,7 +1137,7 @@ class RawBagReader:
             at = offset - index.chunk_start_offset
             opcode, _, channel, size = _MESSAGE_INDEX_HEADER.unpack_from(block, at)
             if opcode != _OPCODE_MESSAGE_INDEX or channel != channel_id or size % 16:
-                raise BagError(f"{self.path}: bad message index for channel {channel_id} at offset {offset}")
+                raise corrupt_bag_error(self.path, f"bad message index for channel {channel_id} at offset {offset}")
             entries = np.frombuffer(block, dtype="<u8", count=size // 8, offset=at + _MESSAGE_INDEX_HEADER.size)
             entries = entries.reshape(-1, 2).astype(np.int64)
             out[channel_id] = (entries[:, 1].copy(), entries[:, 0].copy())
@@ -1058,8 +1174,8 @@ class RawBagReader:
             return RawMessages(topic, buffer, starts, sizes, np.array([m.log_time for m in messages], dtype=np.int64),
                                np.array([m.publish_time for m in messages], dtype=np.int64))
 
-        for _, channel, message in make_reader(self._stream).iter_messages(topics=sorted(set(wanted.values())),
-                                                                           log_time_order=False):
+        for _, channel, message in iter_bag_messages(self._stream, self.path, topics=sorted(set(wanted.values())),
+                                                     log_time_order=False):
             batch = pending.setdefault(channel.topic, [])
             batch.append(message)
             if len(batch) >= _FALLBACK_BATCH:

@@ -13,13 +13,19 @@ has:
 - ``Nodes:`` every node whose parameters the recorder stored;
 - ``Controller:`` the law ``rpp_controller`` started with and its gains, then each
   switch and gain change recorded on /parameter_events, at its time from the bag start
-  and the sim time of the first command computed with it;
+  and the sim time of the first command computed with it; when the admittance outer
+  loop ran, a line for ``rpp_admittance`` too (its compliant frame's M_t, K_Dt or zeta_t,
+  K_Pt, its rate and reference), then its live changes, each with the sim time of the
+  first compliant frame computed with it;
 - ``Live changes:`` the other nodes' recorded parameter changes.
 
 A file that is not MCAP, truncated (a recorder killed by SIGKILL) or corrupt gives one
-line on stderr, ``error: ...`` with the command that recovers it, and exit code 1.
-``rpp bag recover IN OUT`` rewrites the complete chunks of a truncated bag into a valid
-one (:func:`rpp_msgs_py.bag.recover`).
+line on stderr, ``error: ...`` with the command that recovers it, and exit code 1. Corrupt
+means a summary section that fails the footer's CRC, or any chunk that fails its own: every
+chunk is checked, one pass over the file (25-60 ms for the 62 MB of a 120 s run in the page
+cache on a shared 2-core machine, a few per cent of the command's 0.8-2.4 s). ``rpp bag
+recover IN OUT`` rewrites the complete, intact chunks of a truncated or corrupt bag into a
+valid one (:func:`rpp_msgs_py.bag.recover`).
 
 Wiring: ``main(argv)`` / ``recover_main(argv)`` parse their own arguments;
 ``add_arguments(parser)`` / ``add_recover_arguments(parser)`` add them to a subcommand
@@ -35,21 +41,23 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import yaml
-from mcap.reader import make_reader
 
 from .bag import (
     ROSBAG2_METADATA,
     BagError,
     ParameterChange,
+    iter_bag_messages,
     open_summary,
     read_metadata,
     read_parameter_changes,
     recover,
     run_metadata_from_records,
 )
+from .topics import CARTESIAN_REFERENCE_COMMAND, EFFORT_COMMAND
 
 INDENT = 19  # rosbag2: "the longest info field plus one space"
 CONTROLLER_NODE = "/rpp_controller"
+ADMITTANCE_NODE = "/rpp_admittance"
 INFINITE_SEC = 9223372036
 MAX_CHANGE_LINES = 30
 SORT_KEYS = ("name", "type", "count")
@@ -103,11 +111,14 @@ def _value_text(value: Any) -> str:
     return yaml.safe_dump(value, default_flow_style=True, width=1 << 20).strip().removesuffix("...").strip()
 
 
-def _effective_sim_times(path: Path, changes: list[ParameterChange]) -> list[float | None]:
-    """For each controller change, the sim time (stamp) of the first command sent after it:
-    when it took effect (None: no command after it). The commands are read chunk by chunk
-    and only their stamps decoded; for each gap between two change times only the first
-    command sent in it is kept, so memory does not grow with the run's length."""
+def _effective_sim_times(path: Path, changes: list[ParameterChange],
+                         topic: str = EFFORT_COMMAND) -> list[float | None]:
+    """For each change of a node, the sim time (stamp) of the first message it sent on
+    ``topic`` after it (the controller's commands, the outer loop's compliant frames): when
+    the change took effect (None: nothing sent after it). The messages are read chunk by
+    chunk and only their header stamps decoded (commands are checked to be JointStates laid
+    out as the codec writes them); for each gap between two change times only the first
+    message sent in it is kept, so memory does not grow with the run's length."""
     import numpy as np
 
     from .bag import RawBagReader
@@ -115,30 +126,32 @@ def _effective_sim_times(path: Path, changes: list[ParameterChange]) -> list[flo
 
     order = sorted(range(len(changes)), key=lambda k: changes[k].publish_time)
     times = np.array([changes[k].publish_time for k in order], dtype=np.int64)
-    # first[b]: the first (publish time, stamp) of the commands sent after exactly b changes (times < it)
+    # first[b]: the first (publish time, stamp) of the messages sent after exactly b changes (times < it)
     first: list[tuple[int, int] | None] = [None] * (len(changes) + 1)
     layouts: dict[int, Any] = {}
+    joint_states = topic == EFFORT_COMMAND
     with RawBagReader(path) as reader:
-        for batch in reader.batches(["/rpp/effort_command"]):
-            readable = np.zeros(batch.starts.size, dtype=bool)
+        for batch in reader.batches([topic]):
             stamps = np.zeros(batch.starts.size, dtype=np.int64)
             stamped = batch.sizes >= 12                  # (shorter: malformed, no stamp to read)
             stamps[stamped] = stamps_ns(batch.buffer, batch.starts[stamped])
-            for size in np.unique(batch.sizes):
-                members = np.flatnonzero(batch.sizes == size)
-                layout = layouts.get(int(size))
-                if layout is None:
+            readable = np.zeros(batch.starts.size, dtype=bool) if joint_states else stamped.copy()
+            if joint_states:
+                for size in np.unique(batch.sizes):
+                    members = np.flatnonzero(batch.sizes == size)
+                    layout = layouts.get(int(size))
+                    if layout is None:
+                        try:
+                            layout = layouts[int(size)] = joint_state_layout(batch.data(int(members[0])))
+                        except MessageError:
+                            continue
+                    readable[members] = layout_matches(layout, batch.buffer, batch.starts[members])
+                for i in np.flatnonzero(~readable):      # laid out otherwise: decoded alone, skipped if malformed
                     try:
-                        layout = layouts[int(size)] = joint_state_layout(batch.data(int(members[0])))
+                        stamps[i] = decode_joint_state(batch.data(int(i))).stamp_ns
+                        readable[i] = True
                     except MessageError:
                         continue
-                readable[members] = layout_matches(layout, batch.buffer, batch.starts[members])
-            for i in np.flatnonzero(~readable):      # laid out otherwise: decoded alone, skipped if malformed
-                try:
-                    stamps[i] = decode_joint_state(batch.data(int(i))).stamp_ns
-                    readable[i] = True
-                except MessageError:
-                    continue
             sent, stamps = batch.publish_times[readable], stamps[readable]
             gaps = np.searchsorted(times, sent, side="left")
             for gap in np.unique(gaps):
@@ -157,8 +170,24 @@ def _effective_sim_times(path: Path, changes: list[ParameterChange]) -> list[flo
     return out
 
 
+def _live_change_lines(changes: list[ParameterChange], start_ns: int, sim_times: Sequence[float | None],
+                       node_label: str = "") -> list[str]:
+    """One line per parameter a change set: its time from the bag start, ``node_label``,
+    what was set, and the sim time from which it acted (when known)."""
+    lines = []
+    for k, change in enumerate(changes):
+        offset = (change.log_time - start_ns) * 1e-9
+        effective = sim_times[k] if k < len(sim_times) else None
+        when = f" (from sim t = {effective:.3f} s)" if effective is not None else ""
+        for name, value in change.values.items():
+            what = f"switched to {value}" if name == "controller" else f"{name} = {_value_text(value)}"
+            lines.append(f"+{offset:.3f} s: {node_label}{what}{when}")
+    return lines
+
+
 def _controller_lines(parameters: dict[str, Any] | None, changes: list[ParameterChange], start_ns: int,
                       sim_times: Sequence[float | None] = ()) -> list[str]:
+    """The controller's law and gains at start-up, then its live changes."""
     lines = []
     if parameters:
         law = parameters.get("controller", "?")
@@ -167,14 +196,31 @@ def _controller_lines(parameters: dict[str, Any] | None, changes: list[Parameter
         reference = parameters.get("reference.type")
         lines.append(f"{law} at start-up" + (f" ({gains})" if gains else "")
                      + (f", reference {reference}" if reference else ""))
-    for k, change in enumerate(changes):
-        offset = (change.log_time - start_ns) * 1e-9
-        effective = sim_times[k] if k < len(sim_times) else None
-        when = f" (from sim t = {effective:.3f} s)" if effective is not None else ""
-        for name, value in change.values.items():
-            what = f"switched to {value}" if name == "controller" else f"{name} = {_value_text(value)}"
-            lines.append(f"+{offset:.3f} s: {what}{when}")
-    return lines
+    return lines + _live_change_lines(changes, start_ns, sim_times)
+
+
+def _admittance_lines(parameters: dict[str, Any] | None, changes: list[ParameterChange], start_ns: int,
+                      sim_times: Sequence[float | None] = ()) -> list[str]:
+    """The admittance outer loop's compliant frame at start-up (M_t, K_Dt or, with
+    ``damping: ratio``, zeta_t, and K_Pt per frame-0 axis), its rate (0: an update per contact
+    wrench) and nominal reference, then its live changes; nothing when the bag has no record
+    of the node."""
+    label = ADMITTANCE_NODE.lstrip("/")
+    lines = []
+    if parameters:
+        ratio = parameters.get("damping") == "ratio"
+        names = ("m_t", "zeta_t", "k_pt") if ratio else ("m_t", "k_dt", "k_pt")
+        gains = ", ".join(f"{name} {_value_text(parameters[name])}" for name in names if name in parameters)
+        line = f"{label} (admittance outer loop) at start-up" + (f" ({gains})" if gains else "")
+        if ratio:
+            line += ", damping ratio"
+        rate = parameters.get("rate")
+        if isinstance(rate, (int, float)):
+            line += f", rate {rate:g} Hz" if rate > 0 else ", rate: every contact wrench"
+        if parameters.get("reference.type"):
+            line += f", reference {parameters['reference.type']}"
+        lines.append(line)
+    return lines + _live_change_lines(changes, start_ns, sim_times, f"{label} ")
 
 
 def _change_lines(changes: list[ParameterChange], start_ns: int) -> list[str]:
@@ -202,10 +248,10 @@ def info(path: str | Path, *, verbose: bool = False, sort: str = "name") -> str:
     """The text ``rpp bag info`` prints (see the module docstring). Raises BagError."""
     path = resolve_bag(path)
     with open(path, "rb") as stream:
-        summary = open_summary(stream, path)
+        summary = open_summary(stream, path, check_chunks=True)
         sizes: dict[int, int] = {}
         if verbose:
-            for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+            for _, channel, message in iter_bag_messages(stream, path, log_time_order=False):
                 sizes[channel.id] = sizes.get(channel.id, 0) + len(message.data)
     records = read_metadata(path)
     rosbag2 = yaml.safe_load(records.get(ROSBAG2_METADATA, {}).get("serialized_metadata", "")) or {}
@@ -265,9 +311,12 @@ def info(path: str | Path, *, verbose: bool = False, sort: str = "name") -> str:
     out += _rows("Nodes:", nodes or ["(no parameters recorded)"])
     changes = read_parameter_changes(path)
     controller = [c for c in changes if c.node == CONTROLLER_NODE]
-    others = [c for c in changes if c.node != CONTROLLER_NODE]
+    admittance = [c for c in changes if c.node == ADMITTANCE_NODE]
+    others = [c for c in changes if c.node not in (CONTROLLER_NODE, ADMITTANCE_NODE)]
     sim_times = _effective_sim_times(path, controller) if controller else []
     controller_lines = _controller_lines(run["parameters"].get(CONTROLLER_NODE), controller, start, sim_times)
+    outer_times = _effective_sim_times(path, admittance, CARTESIAN_REFERENCE_COMMAND) if admittance else []
+    controller_lines += _admittance_lines(run["parameters"].get(ADMITTANCE_NODE), admittance, start, outer_times)
     out += _rows("Controller:", controller_lines or ["(no rpp_controller recorded)"])
     if others:
         out += _rows("Live changes:", _change_lines(others, start))

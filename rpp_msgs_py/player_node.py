@@ -28,16 +28,31 @@ unless ``--node-name``): ``~/pause``, ``~/resume``, ``~/toggle_paused``, ``~/pla
 (while paused: publish the next message at once), ``~/is_paused`` and ``~/stop``. They
 are ``std_srvs/srv/Trigger`` services here, since ``rosbag2_interfaces`` cannot be
 installed in this environment: ``success`` is whether the call did something
-(``is_paused``: whether playback is paused), ``message`` says what. rosbag2's
-``~/set_rate`` is the live parameter ``rate`` instead (``ros2 param set /rpp_player rate
-2.0``); ``~/seek`` and ``--qos-profile-overrides-path`` are not offered.
+(``is_paused``: whether playback is paused), ``message`` says what.
+
+Deliberate deviation: rosbag2's ``~/set_rate`` service is the live parameter ``rate``
+here (``ros2 param set /rpp_player rate 2.0``, or ``--ros-args -p rate:=2.0`` at start,
+which wins over ``--rate``), because no standard service type carries a float request
+(Trigger and SetBool carry none) and ``rosbag2_interfaces/srv/SetRate`` is not installable;
+the parameter service answers with success and a reason as ``~/set_rate`` would.
+``~/seek`` and ``--qos-profile-overrides-path`` are not offered.
+
+A bag is checked before anything plays: a truncated one, or one whose summary or any
+chunk fails its CRC, ends ``rpp replay`` with one ``error:`` line naming the file and the
+``rpp bag recover IN OUT`` command, exit code 1, and no node is created; a decode error met
+while playing ends it the same way.
 
 ``rpp replay BAG --check [--set rpp_controller.<param>=<yaml>]`` does not play: it runs the
 controller regression of :mod:`rpp_control.regression` on the bag.
 
+ROS arguments: everything from ``--ros-args`` to the end, or to a ``--``, goes to rclpy
+(:func:`split_ros_args`, done by :class:`ReplayArgumentParser` for ``rpp_replay`` and ``rpp
+replay`` alike), e.g. ``rpp replay BAG --ros-args -p rate:=2.0 -r __node:=player2``.
+
 The node does not log to /rosout (``enable_rosout=False``), so that the /rosout it plays is
 the recording's alone. API: :class:`PlayerNode` (``done``, ``published`` per output topic,
-``pause()``, ``resume()``, ``play_next()``), :func:`main`, :func:`add_arguments`.
+``pause()``, ``resume()``, ``play_next()``, ``error``), :func:`main`, :func:`add_arguments`,
+:class:`ReplayArgumentParser`.
 """
 
 from __future__ import annotations
@@ -57,7 +72,6 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import rclpy
 import yaml
-from mcap.reader import make_reader
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -67,10 +81,13 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from .bag import BagError, message_class, open_summary
+from .bag import BagError, iter_bag_messages, message_class, open_summary
 from .dds import configure_middleware
 
 NODE_NAME = "rpp_player"
+#: What ``rpp replay --help`` says the command does.
+DESCRIPTION = ("Play a bag back onto the graph, as ros2 bag play does (or, with --check, run the controller "
+               "regression on it). ROS arguments go after --ros-args.")
 CLOCK_TOPIC = "/clock"
 #: History depth offered when the recording does not know it (remote endpoints report "unknown").
 DEFAULT_DEPTH = 1000
@@ -181,16 +198,22 @@ class PlayerNode(Node):
     the playback thread (the constructor does not). The executor spinning the node serves
     the control services and the ``rate`` parameter; publishing happens in the playback
     thread, paced by :func:`time.monotonic_ns`. ``done`` is set at the end (after the
-    reliable subscribers acknowledged, or ``wait_for_all_acked`` passed) or on stop."""
+    reliable subscribers acknowledged, or ``wait_for_all_acked`` passed), on stop or on a
+    failure, which is then in ``error`` (a :class:`BagError` for a bag that stopped reading).
+
+    The bag is checked whole (summary and chunk CRCs) before the node is created: a damaged
+    one raises :class:`BagError` from the constructor, with nothing on the graph."""
 
     def __init__(self, bag: str | Path, options: PlayOptions | None = None, *, node_name: str = NODE_NAME,
                  **node_kwargs: Any) -> None:
+        with open(bag, "rb") as stream:
+            summary = open_summary(stream, bag, check_chunks=True)
         node_kwargs.setdefault("enable_rosout", False)
         super().__init__(node_name, **node_kwargs)
         self.bag = Path(bag)
         self.options = options or PlayOptions()
-        with open(self.bag, "rb") as stream:
-            summary = open_summary(stream, self.bag)
+        #: Why the playback ended early (None: it did not).
+        self.error: Exception | None = None
         stats = summary.statistics
         self.start_ns = stats.message_start_time if stats and stats.message_count else 0
         self.end_ns = stats.message_end_time if stats and stats.message_count else 0
@@ -375,12 +398,12 @@ class PlayerNode(Node):
     def _messages(self) -> Iterator[tuple[int, _Track, bytes]]:
         """One pass over the selected messages from the start offset, in log-time order."""
         first = self.start_ns + int(round(self.options.start_offset * 1e9))
+        topics = sorted({t.topic for t in self._tracks.values()})
+        if not topics:
+            return
         with open(self.bag, "rb") as stream:
-            reader = make_reader(stream)
-            topics = sorted({t.topic for t in self._tracks.values()})
-            if not topics:
-                return
-            for _, channel, message in reader.iter_messages(topics=topics, starting_at=first, log_time_order=True):
+            for _, channel, message in iter_bag_messages(stream, self.bag, topics=topics, starting_at=first,
+                                                         log_time_order=True):
                 track = self._tracks.get(channel.id)
                 if track is not None:
                     yield message.log_time, track, message.data
@@ -458,7 +481,10 @@ class PlayerNode(Node):
                 if self._stop or not ended or not self.options.loop:
                     break
             self._wait_acked()
+        except BagError as error:   # the caller reports it (rpp replay: one error line)
+            self.error = error
         except Exception as error:  # noqa: BLE001 - report and end, rather than die silently in a thread
+            self.error = error
             self.get_logger().error(f"playback failed: {type(error).__name__}: {error}")
         finally:
             with self._cond:
@@ -587,6 +613,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         "with the recorded ones (rpp_control.regression)")
     parser.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                         help="with --check: change a controller parameter, e.g. rpp_controller.joint_pd.kp=[500,380,250]")
+    parser.set_defaults(ros_args=[])
     return parser
 
 
@@ -599,8 +626,10 @@ def options_from_args(args: argparse.Namespace) -> PlayOptions:
                        wait_for_subscribers_timeout=args.wait_for_subscribers_timeout)
 
 
-def run(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
-    """``rpp replay`` on parsed arguments: play until the end, ``~/stop``, SIGINT or SIGTERM."""
+def run(args: argparse.Namespace) -> int:
+    """``rpp replay`` on parsed arguments (``args.ros_args``: the ROS arguments, for rclpy):
+    play until the end, ``~/stop``, SIGINT or SIGTERM. 0 when played, 1 for a bag that cannot
+    be played (one ``error:`` line) or a failed playback, 2 for bad options."""
     if args.check:
         from rpp_control.regression import run_check   # the controller lives above this package
 
@@ -617,7 +646,7 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     main_thread = threading.current_thread() is threading.main_thread()
     context = rclpy.context.Context()
-    rclpy.init(args=["rpp_replay", *ros_args], context=context,
+    rclpy.init(args=["rpp_replay", *args.ros_args], context=context,
                signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
     if main_thread:
@@ -649,7 +678,9 @@ def run(args: argparse.Namespace, ros_args: Sequence[str] = ()) -> int:
         executor.shutdown()
         player.destroy_node()
         context.try_shutdown()
-    return 0
+    if isinstance(player.error, BagError):
+        print(f"error: {player.error}", file=sys.stderr)
+    return 1 if player.error is not None else 0
 
 
 def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
@@ -671,14 +702,24 @@ def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     return ours, ros
 
 
+class ReplayArgumentParser(argparse.ArgumentParser):
+    """The parser of ``rpp replay`` and ``rpp_replay``: it sets the ``--ros-args`` sections
+    aside (:func:`split_ros_args`) as ``ros_args`` and parses the rest, so that ROS
+    arguments may follow the options (``BAG --rate 2 --ros-args -p rate:=3.0``), which
+    argparse alone would call unrecognized."""
+
+    def parse_known_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                         namespace: argparse.Namespace | None = None) -> tuple[argparse.Namespace, list[str]]:
+        ours, ros_args = split_ros_args(sys.argv[1:] if args is None else list(args))
+        parsed, extras = super().parse_known_args(ours, namespace)
+        parsed.ros_args = ros_args
+        return parsed, extras
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``rpp replay BAG [options]`` (also ``ros2 run rpp_control rpp_replay``); ROS
-    arguments after ``--ros-args`` go to rclpy."""
-    ours, ros_args = split_ros_args(sys.argv[1:] if argv is None else list(argv))
-    parser = add_arguments(argparse.ArgumentParser(
-        prog="rpp replay", description="Play a bag back onto the graph, as ros2 bag play does "
-        "(or, with --check, run the controller regression on it)."))
-    return run(parser.parse_args(ours), ros_args)
+    """``rpp replay BAG [options] [--ros-args ...]`` (also ``ros2 run rpp_control rpp_replay``)."""
+    parser = add_arguments(ReplayArgumentParser(prog="rpp replay", description=DESCRIPTION))
+    return run(parser.parse_args(sys.argv[1:] if argv is None else list(argv)))
 
 
 if __name__ == "__main__":

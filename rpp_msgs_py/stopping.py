@@ -50,6 +50,16 @@ def spin_until_stopped(node: Any, executor: Any, stop: StopRequest) -> int:
     return 0
 
 
+def _freeze_start_up_objects() -> None:
+    """Collect once, then keep what the start-up made (modules, the node, its model) out of
+    the garbage collector's later sweeps: a full collection over them stalls a 1 kHz loop for
+    about a millisecond, which in real time is a late command."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 def run_node(argv: list[str] | None, make_node: Callable[[], Any], make_executor: Callable[[Any], Any],
              loop: Callable[[Any, Any, StopRequest], int] = spin_until_stopped) -> int:
     """A node process's ``main``: the project's middleware settings, rclpy without its signal
@@ -75,6 +85,7 @@ def run_node(argv: list[str] | None, make_node: Callable[[], Any], make_executor
         node = make_node()
         executor = make_executor(node)
         executor.add_node(node)
+        _freeze_start_up_objects()
         code = loop(node, executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -182,6 +182,37 @@ def apply_process_placement(cpus: str, priority: int, nice: int, slice_s: float 
     return warnings
 
 
+def placement_specs(process: str, applied: str) -> list[Any]:
+    """The read-only ``realtime.cpus``, ``.priority``, ``.slice`` and ``.nice`` parameters of a
+    node process (``process``: its name in the descriptions; ``applied``: when, e.g. "at
+    start-up"), as every node of the real-time loop declares them: where its threads run and
+    how they are scheduled (:func:`apply_placement`)."""
+    from rpp_msgs_py.params import ParamSpec, float_spec
+
+    return [
+        ParamSpec("realtime.cpus", "str", "", f"CPUs the {process} process runs on (sched_setaffinity), "
+                  f"e.g. '1' or '0,2-3'; empty: as started. Applied {applied} by its own process (not "
+                  "in-process), like the other realtime.* placement parameters; a CPU not available gives a "
+                  "warning", read_only=True),
+        ParamSpec("realtime.priority", "int", 0, f"SCHED_FIFO priority of the {process} process (1-99; "
+                  "0: the normal policy). Needs CAP_SYS_NICE (or an rtprio limit): without, a warning and the "
+                  "run goes on", read_only=True, minimum=0, maximum=99),
+        float_spec("realtime.slice", 0.0, f"the fair scheduler's time slice for the {process} process's "
+                   "threads, s (Linux >= 6.12, EEVDF; no privilege needed; clamped to 1e-4 .. 0.1 s by the kernel; "
+                   "0: as started): a short one lets a thread that wakes preempt the running task. Not with "
+                   "realtime.priority (SCHED_FIFO has no slice)", read_only=True, minimum=0.0, maximum=0.1),
+        ParamSpec("realtime.nice", "int", 0, f"nice value of the {process} process (-20 .. 19; 0: as "
+                  "started); below the current one needs CAP_SYS_NICE: without, a warning and the run goes on",
+                  read_only=True, minimum=-20, maximum=19),
+    ]
+
+
+def apply_placement(values: Any) -> list[str]:
+    """:func:`apply_process_placement` with a node's :func:`placement_specs` values; the warnings."""
+    return apply_process_placement(values["realtime.cpus"], values["realtime.priority"], values["realtime.nice"],
+                                   values["realtime.slice"])
+
+
 def set_timer_slack(ns: int = 1) -> None:
     """Linux: this thread's timer slack (default 50 us), by which the kernel may delay the
     end of every sleep and wait; the loop's sleeps end closer to the deadline with 1 ns."""

@@ -98,7 +98,6 @@ if __name__ == "__main__":          # before the imports below (seconds on a loa
     from rpp_msgs_py.stopping import catch_early_signals
     catch_early_signals()
 
-import gc
 import json
 import time
 import traceback
@@ -120,7 +119,7 @@ from rpp_msgs_py.stopping import StopRequest, run_node
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 
 from .model import ROBOTS, ArmModel, RppModel, load_model
-from .realtime import StepTiming, apply_process_placement, parse_cpus, set_timer_slack
+from .realtime import StepTiming, apply_placement, parse_cpus, placement_specs, set_timer_slack
 from .simulator import DivergenceError, Disturbance, SimConfig, Simulation, Wall, effort_limits
 
 MODES = ("lockstep", "realtime")
@@ -201,21 +200,7 @@ def parameter_specs() -> list[ParamSpec]:
         float_spec("realtime.warn_period_p99", 1.5, f"real time: {topics.DIAGNOSTICS} warns when the p99 of the "
                    "step period since the last report exceeds this many dt", read_only=True, minimum=1.0,
                    maximum=100.0),
-        ParamSpec("realtime.cpus", "str", "", "real time: CPUs the simulator process runs on (sched_setaffinity), "
-                  "e.g. '1' or '0,2-3'; empty: as started. Applied by the rpp_sim process (not in-process); a "
-                  "CPU not available gives a warning", read_only=True),
-        ParamSpec("realtime.priority", "int", 0, "real time: SCHED_FIFO priority of the simulator process (1-99; "
-                  "0: the normal policy). Needs CAP_SYS_NICE (or an rtprio limit): without, a warning and the "
-                  "run goes on", read_only=True, minimum=0, maximum=99),
-        float_spec("realtime.slice", 0.0, "real time: the fair scheduler's time slice for the simulator process's "
-                   "threads, s (Linux >= 6.12, EEVDF; no privilege needed; clamped to 1e-4 .. 0.1 s by the kernel; "
-                   "0: as started): a short one lets the loop preempt the running task when it wakes for a "
-                   "deadline. Not with realtime.priority (SCHED_FIFO has no slice)", read_only=True, minimum=0.0,
-                   maximum=0.1),
-        ParamSpec("realtime.nice", "int", 0, "real time: nice value of the simulator process (-20 .. 19; 0: as "
-                  "started); below the current one needs CAP_SYS_NICE: without, a warning and the run goes on",
-                  read_only=True, minimum=-20, maximum=19),
-    ] + [float_spec(f"publish_rate.{topic}", rate, f"{description}: messages per second of sim time (0: every "
+    ] + placement_specs("simulator", "when it steps in real time") + [float_spec(f"publish_rate.{topic}", rate, f"{description}: messages per second of sim time (0: every "
                     "step; /joint_states always goes out every step)", minimum=0.0, maximum=1e6)
          for topic, rate, description in PUBLISH_RATES]
 
@@ -884,16 +869,14 @@ def _spin(node: SimNode, executor: StreamExecutor, stop: StopRequest) -> int:
 
 
 def _prepare_realtime(node: SimNode) -> None:
-    """Before the real-time loop: placement and priority as asked (warnings when refused),
-    1 ns timer slack, and the objects of the start-up out of the garbage collector's sweeps."""
+    """Before the real-time loop: placement and priority as asked (warnings when refused) and
+    1 ns timer slack (the start-up's objects are already out of the garbage collector's sweeps:
+    :func:`rpp_msgs_py.stopping.run_node`)."""
     v = node.params.values
-    for warning in apply_process_placement(v["realtime.cpus"], v["realtime.priority"], v["realtime.nice"],
-                                           v["realtime.slice"]):
+    for warning in apply_placement(v):
         node.get_logger().warning(warning + "; the run goes on without it")
     set_timer_slack()
     node.use_deadline_loop()
-    gc.collect()
-    gc.freeze()
 
 
 def _make_executor(node: SimNode) -> StreamExecutor:

@@ -18,6 +18,7 @@ end-effector kinematics, i.e. an :class:`~rpp_sim.model.RppModel`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -269,6 +270,7 @@ class Simulation:
         self.config = config.validate(self.model)
         limit = np.asarray(self.config.torque_limit, dtype=float)
         self._tau_max = np.where(limit > 0, limit, np.inf)     # saturation bounds (inf: none)
+        self._tau_min = -self._tau_max
         self._h_e = None
         self._ee = None
 
@@ -321,7 +323,7 @@ class Simulation:
 
     def actuator_torque(self, tau_command: Array) -> Array:
         """The torque the actuators apply: command + disturbance, saturated per joint."""
-        return np.clip(self._input_torque(tau_command), -self._tau_max, self._tau_max)
+        return np.minimum(np.maximum(self._input_torque(tau_command), self._tau_min), self._tau_max)
 
     def _input_torque(self, tau_command: Array) -> Array:
         """command + disturbance, before saturation (draws the noise of this step)."""
@@ -359,32 +361,33 @@ class Simulation:
         torque actually applied. The command must be finite and of size nq. A step that
         would diverge (:class:`DivergenceError`) leaves the state, time and counts as they were."""
         tau_command = np.asarray(tau_command, dtype=float)
-        if tau_command.shape != (self.model.nq,) or not np.isfinite(tau_command).all():
+        # The checks of the hot path on plain floats: numpy's any/all cost ~1.5 us each on a 3-vector.
+        if tau_command.shape != (self.model.nq,) or not all(map(math.isfinite, tau_command.tolist())):
             raise ValueError(f"torque command must be {self.model.nq} finite numbers, got {tau_command!r}")
         noise = self.config.disturbance.kind == "noise"
         rng_state = self._rng.bit_generator.state if noise else None
         tau_in = self._input_torque(tau_command)
-        tau = np.clip(tau_in, -self._tau_max, self._tau_max)
+        tau = np.minimum(np.maximum(tau_in, self._tau_min), self._tau_max)    # np.clip, cheaper
         dt = self.config.dt
         h_e = self._step_contact_force(tau)
-        tau_ext = -self._end_effector()[1].T @ h_e if h_e.any() else None
+        tau_ext = -self._end_effector()[1].T @ h_e if any(h_e.tolist()) else None
         qddot = self.model.forward_dynamics(self.q, self.qdot, tau, tau_ext=tau_ext)
         qdot = self.qdot + dt * qddot
         # One comparison catches all: NaN compares False, inf and runaways exceed the bound
         # (q stays finite with a finite qdot).
-        if not (np.abs(qdot) <= self.velocity_bound).all():
+        if False in (np.abs(qdot) <= self.velocity_bound).tolist():
             if rng_state is not None:
                 self._rng.bit_generator.state = rng_state     # as if the step had not been tried
             raise self._divergence(qddot, qdot)
         q = self.q + dt * qdot
         # Joint limits as inelastic stops: clamp and cancel the velocity into the stop.
         low, high = q < self.model.q_min, q > self.model.q_max
-        if low.any() or high.any():
+        if True in low.tolist() or True in high.tolist():
             q = np.clip(q, self.model.q_min, self.model.q_max)
             qdot = np.where((low & (qdot < 0)) | (high & (qdot > 0)), 0.0, qdot)
         self.q, self.qdot = q, qdot
         self.saturated = tau != tau_in
-        self.saturated_steps += int(self.saturated.any())
+        self.saturated_steps += True in self.saturated.tolist()
         self.step_count += 1
         self._h_e = self._ee = None
         return tau

@@ -7,28 +7,44 @@
 - Recovery keeps the metadata records; an empty bag keeps them too.
 - ``rpp bag info`` (:func:`rpp_msgs_py.bag_info.main`) prints what ``ros2 bag info`` prints,
   with counts checked against an independent count of the bag's messages, plus QoS, the
-  scenario and the controller (with its live switches); a truncated copy gives one error line
-  and exit code 1, and ``rpp bag recover`` (:func:`~rpp_msgs_py.bag_info.recover_main`) repairs it.
+  scenario and the controller (with its live switches), and the admittance outer loop with its
+  live changes (exp16a); a truncated copy gives one error line and exit code 1, and ``rpp bag
+  recover`` (:func:`~rpp_msgs_py.bag_info.recover_main`) repairs it.
+- Damage in place: 5 kB zeroed in the middle of a chunk, or 64 bytes of the summary section,
+  make ``rpp bag info``, ``rpp replay --check``, ``rpp plot`` and ``rpp replay`` (playing) end
+  with one error line naming the file and the ``rpp bag recover`` command; recovery keeps every
+  message but the damaged chunk's (and a damaged chunk in the middle of many is skipped, the
+  chunks after it kept).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
+import struct
 import sys
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import pytest
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
-from rclpy.serialization import serialize_message
+from mcap.records import Chunk, Message
+from mcap.stream_reader import breakup_chunk
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.serialization import deserialize_message, serialize_message
 
 from rpp_control.harness import Harness
+from rpp_control.plots import plot_main
+from rpp_control.regression import check_main
 from rpp_control.scenario import Scenario
 from rpp_msgs_py.bag import BagWriter, read_run_metadata, recover
 from rpp_msgs_py.bag_info import main as info_main
 from rpp_msgs_py.bag_info import recover_main
+from rpp_msgs_py.dds import DomainLease
+from rpp_msgs_py.player_node import main as replay_main
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_bag import PROFILE, T0_NS, TopicSpec, check_bag, joint_state  # noqa: E402
@@ -225,6 +241,39 @@ def test_info_shows_controller_switches_from_parameter_events(tmp_path: Path,
     assert 0.1 <= t_gain < t_switch <= 3.0
 
 
+def test_info_shows_the_admittance_outer_loop_and_its_live_changes(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """exp16a: the outer loop's start-up gains, rate and reference under ``Controller:``, and a
+    live K_Pt change with the sim time of the first compliant frame sent after it, which is
+    found here independently, from the bag's /parameter_events and frames."""
+    with Harness(workdir=tmp_path) as harness:
+        with harness.start(Scenario.load("exp16a_admittance_soft_wall"), duration=2.0) as live:
+            live.spin_until_sim_time(0.1)
+            assert live.set_parameters("rpp_admittance", k_pt=[2.0, 1.0, 1.0])[0].successful
+            bag = live.finish().bag
+    assert info_main([str(bag)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    start = lines.index(next(line for line in lines if line.startswith("Controller:")))
+    controller = [line[19:] for line in lines[start:] if line[:19].strip() in ("", "Controller:")]
+    assert controller[0].startswith("impedance at start-up") and "reference topic" in controller[0]
+    assert controller[1] == ("rpp_admittance (admittance outer loop) at start-up (m_t [1.0, 1.0, 1.0], "
+                             "k_dt [2.0, 1.0, 2.0], k_pt [1.0, 1.0, 1.0]), rate 1000 Hz, reference cubic")
+    (change,) = [line for line in controller if "rpp_admittance k_pt" in line]
+    assert " rpp_admittance k_pt = [2.0, 1.0, 1.0] (from sim t = " in change
+    assert not [line for line in lines if line.startswith("Live changes:") and "rpp_admittance" in line]
+
+    with open(bag, "rb") as stream:
+        messages = [(c.topic, m) for _, c, m in make_reader(stream).iter_messages()]
+    (sent,) = [m.publish_time for topic, m in messages if topic == "/parameter_events"
+               and deserialize_message(m.data, ParameterEvent).node == "/rpp_admittance"
+               and deserialize_message(m.data, ParameterEvent).changed_parameters]
+    frames = [m for topic, m in messages if topic == "/rpp/cartesian_reference_command" and m.publish_time > sent]
+    first = min(frames, key=lambda m: m.publish_time)
+    sec, nsec = struct.unpack_from("<iI", first.data, 4)           # the header stamp, after the CDR header
+    t_effect = float(change.split("sim t = ")[1].split(" s")[0])
+    assert t_effect == pytest.approx(sec + nsec * 1e-9, abs=5e-4) and 0.1 <= t_effect < 2.0
+
+
 def test_truncated_or_foreign_file_is_one_error_line_and_recover_repairs_it(
     exp1_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -255,3 +304,100 @@ def test_truncated_or_foreign_file_is_one_error_line_and_recover_repairs_it(
     assert len(capsys.readouterr().err.splitlines()) == 1
     shutil.copy(exp1_bag, tmp_path / "same.mcap")
     assert recover_main([str(tmp_path / "same.mcap"), str(tmp_path / "same.mcap")]) == 1
+
+
+# --------------------------------------------------------------------------- damage in place
+
+
+def chunk_spans(blob: bytes) -> list[tuple[int, int, int]]:
+    """(offset, length, messages) of every chunk, in file order, by mcap's own reader and parser."""
+    summary = make_reader(io.BytesIO(blob)).get_summary()
+    spans = []
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        stream = io.BytesIO(blob)
+        stream.seek(index.chunk_start_offset + 9)            # past the opcode and record length
+        records = breakup_chunk(Chunk.read(ReadDataStream(stream)), validate_crc=True)
+        spans.append((index.chunk_start_offset, index.chunk_length, sum(isinstance(r, Message) for r in records)))
+    return spans
+
+
+def one_error_line(capsys: pytest.CaptureFixture[str], call: Callable[[], int], code: int) -> str:
+    """Run ``call``: its exit code must be ``code``, with one line on stderr and no traceback."""
+    assert call() == code
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    (line,) = err.strip().splitlines()
+    return line
+
+
+def test_a_damaged_chunk_or_summary_is_one_error_line_in_every_reader_and_recover_keeps_the_rest(
+    exp1_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    blob = exp1_bag.read_bytes()
+    total = sum(independent_counts(exp1_bag)[0].values())
+    spans = chunk_spans(blob)
+    offset, length, lost = max(spans, key=lambda span: span[1])          # the run's data: the biggest chunk
+    middle = offset + length // 2
+    assert offset + 100 < middle - 2500 and middle + 2500 < offset + length, "inside the chunk's records"
+    damaged = bytearray(blob)
+    damaged[middle - 2500:middle + 2500] = bytes(5000)
+    chunk_bad = tmp_path / "chunk.mcap"
+    chunk_bad.write_bytes(bytes(damaged))
+
+    footer_start = len(blob) - 8 - 29               # the Footer record, before the closing magic
+    _, _, summary_start, _, _ = struct.unpack_from("<BQQQI", blob, footer_start)
+    at = (summary_start + footer_start) // 2
+    damaged = bytearray(blob)
+    damaged[at:at + 64] = bytes(64)
+    summary_bad = tmp_path / "summary.mcap"
+    summary_bad.write_bytes(bytes(damaged))
+
+    with DomainLease() as domain:            # rpp replay starts rclpy (no node: the bag is checked first)
+        monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+        for bad, why in ((chunk_bad, f"the chunk at offset {offset} fails its CRC"),
+                         (summary_bad, f"the summary section at offset {summary_start} fails its CRC")):
+            expected = (f"{bad} is corrupt ({why}); recover its intact chunks with: "
+                        f"rpp bag recover {bad} {tmp_path / (bad.stem + '_recovered.mcap')}")
+            assert one_error_line(capsys, lambda: info_main([str(bad)]), 1) == f"error: {expected}"
+            assert one_error_line(capsys, lambda: info_main([str(bad), "-v"]), 1) == f"error: {expected}"
+            assert one_error_line(capsys, lambda: check_main([str(bad)]), 2) == f"error: {expected}"
+            assert one_error_line(capsys, lambda: replay_main([str(bad), "--check"]), 2) == f"error: {expected}"
+            assert one_error_line(capsys, lambda: plot_main([str(bad), "-o", str(tmp_path / "x.png")]), 1) == \
+                f"rpp plot: error: {expected}"
+            assert one_error_line(capsys, lambda: replay_main([str(bad), "--rate", "100"]), 1) == f"error: {expected}"
+    assert not (tmp_path / "x.png").exists()
+
+    # recovery: every message but the damaged chunk's; a damaged summary loses nothing
+    for bad, expected_count in ((chunk_bad, total - lost), (summary_bad, total)):
+        repaired = tmp_path / f"{bad.stem}_repaired.mcap"
+        assert recover_main([str(bad), str(repaired)]) == 0
+        assert capsys.readouterr().out.startswith(f"recovered {expected_count} messages into {repaired}")
+        assert info_main([str(repaired)]) == 0
+        out = capsys.readouterr().out
+        assert f"Messages:          {expected_count}\n" in out and "Scenario:          exp1_joint_pd_step" in out
+        assert sum(independent_counts(repaired)[0].values()) == expected_count
+    assert 0 < lost < total
+
+
+def test_recover_skips_a_damaged_chunk_in_the_middle_and_keeps_the_chunks_after_it(tmp_path: Path) -> None:
+    complete = tmp_path / "complete.mcap"
+    _write_with_metadata(complete, 500)
+    blob = complete.read_bytes()
+    spans = chunk_spans(blob)
+    assert len(spans) >= 5
+    offset, length, lost = spans[len(spans) // 2]
+    damaged = bytearray(blob)
+    damaged[offset + length // 2:offset + length // 2 + 64] = bytes(64)
+    bad, repaired = tmp_path / "bad.mcap", tmp_path / "repaired.mcap"
+    bad.write_bytes(bytes(damaged))
+    counts = recover(bad, repaired)
+    assert counts == {"/joint_states": 500 - lost} and 0 < lost < 500
+    spec = {"/joint_states": TopicSpec("sensor_msgs/msg/JointState", "reliable", "volatile")}
+    check_bag(repaired, spec)
+    with open(complete, "rb") as stream:
+        before = [m.log_time for _, _, m in make_reader(stream).iter_messages()]
+    with open(repaired, "rb") as stream:
+        after = [m.log_time for _, _, m in make_reader(stream).iter_messages()]
+    k = sum(n for _, _, n in spans[:len(spans) // 2])
+    assert after == before[:k] + before[k + lost:], "the chunks before and after the damaged one, in order"
+    assert read_run_metadata(repaired)["scenario"] == {"name": "unit", "duration": 1.0}

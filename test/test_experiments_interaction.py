@@ -31,7 +31,10 @@ defaults where it gives none), never copied from a run:
   circular: h_e = K p of the same state, so it only restates the peak.)
 
 Runs are shared between tests through a module-scoped cache, as in test_experiments_joint.py;
-every run is lockstep, so it is deterministic whichever test makes it. Durations: 16a and 16b
+every run is lockstep, so it is deterministic whichever test makes it. The admittance runs (16a,
+16b and their variants: every scenario naming rpp_admittance) run each node as its own process,
+as the issue asks ("over DDS, nodes as processes for at least the admittance runs"); the others
+share one executor. Durations: 16a and 16b
 were raised to 12 s and 11 s (from 8 s) so that the admittance balances hold to 1e-3 at the
 end (their x axis decays as exp(-K_Dt t / (2 M_t)) = exp(-t)).
 """
@@ -77,12 +80,13 @@ def _run_cache() -> dict:
 
 @pytest.fixture
 def run(rpp_harness, _run_cache):
-    """run(name, *overrides) -> (Scenario, RunResult), each made once per module."""
+    """run(name, *overrides) -> (Scenario, RunResult), each made once per module; a scenario
+    with the admittance outer loop runs with the nodes as processes."""
     def get(name: str, *overrides: str) -> tuple[Scenario, RunResult]:
         key = (name, overrides)
         if key not in _run_cache:
             scenario = Scenario.load(name).with_overrides(list(overrides))
-            result = rpp_harness.run(scenario)
+            result = rpp_harness.run(scenario, processes="rpp_admittance" in scenario.nodes)
             assert result.status["status"] == "done", result.status
             assert len(result.q) in (result.steps, result.steps + 1)    # every state recorded
             _run_cache[key] = (scenario, result)

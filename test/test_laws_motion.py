@@ -500,6 +500,78 @@ def test_cartesian_quintic_whose_chord_cuts_the_inner_hole_is_rejected():
         np.testing.assert_allclose(ref.sample(4.0).x, b, rtol=0, atol=0)
 
 
+def _grid(lo, hi, n: int = 9) -> np.ndarray:
+    """An n x n x n grid over the box [lo, hi]: how the box of a periodic reference was sampled."""
+    levels = np.linspace(0.0, 1.0, n)
+    grid = np.stack(np.meshgrid(levels, levels, levels, indexing="ij"), axis=-1).reshape(-1, 3)
+    return np.asarray(lo) + grid * (np.asarray(hi) - np.asarray(lo))
+
+
+def _chord(a, b, n: int = 200) -> np.ndarray:
+    """n points along the segment a-b: how a polynomial segment was sampled."""
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    return np.asarray(a) + s * (np.asarray(b) - np.asarray(a))
+
+
+_OMEGA = [1.0, 1.3, 1.7]
+#: References whose path leaves the workspace only between the points of a sampled check:
+#: (reference.* values, the points such a check took, the joint the exact check names).
+#: Inner radius l1 + l3 - 0.15 = 0.40; theta1 within +-3.14, so the half-plane y = 0, x < 0
+#: (theta1 = pi) is outside.
+_BETWEEN_SAMPLES = {
+    # a face at y = 0.3999 whose x range (-0.0875 ... 0.1125) has grid levels at +-0.0125, not 0:
+    # nearest grid point at radius 0.40010, the face itself at 0.3999
+    "sinusoid face in the hole": (
+        {"type": "sinusoid", "offset": [0.0125, 0.4999, 0.3], "amplitude": [0.1, 0.1, 0.05], "omega": _OMEGA},
+        _grid([-0.0875, 0.3999, 0.25], [0.1125, 0.5999, 0.35]), "d3"),
+    # behind joint 1's axis, y from -0.0875 to 0.1125: grid levels at y = +-0.0125 (theta1 = +-3.12),
+    # the box crosses y = 0 (theta1 = pi)
+    "sinusoid across theta1 = pi": (
+        {"type": "sinusoid", "offset": [-0.55, 0.0125, 0.3], "amplitude": [0.05, 0.1, 0.05], "omega": _OMEGA},
+        _grid([-0.6, -0.0875, 0.25], [-0.5, 0.1125, 0.35]), "theta1"),
+    # the swing [offset, offset + A T^2 / 16] (T = 1 s): the box of the first case
+    "square-acceleration face in the hole": (
+        {"type": "square_acceleration", "offset": [-0.0875, 0.3999, 0.25], "amplitude": [3.2, 3.2, 1.6],
+         "omega": [2 * math.pi] * 3},
+        _grid([-0.0875, 0.3999, 0.25], [0.1125, 0.5999, 0.35]), "d3"),
+    # a chord at y = 0.399999: its samples nearest x = 0 are at x = +-0.0015, radius 0.4000018
+    "chord grazing the hole": (
+        {"type": "quintic", "times": [0.0, 2.0], "waypoints": [-0.3, 0.399999, 0.3, 0.3, 0.399999, 0.3]},
+        _chord([-0.3, 0.399999, 0.3], [0.3, 0.399999, 0.3]), "d3"),
+    # a chord behind the axis from y = 0.3 to -0.3: its samples nearest y = 0 at theta1 = +-3.1383
+    "chord across theta1 = pi": (
+        {"type": "cubic", "times": [0.0, 2.0], "waypoints": [-0.45, 0.3, 0.3, -0.45, -0.3, 0.3]},
+        _chord([-0.45, 0.3, 0.3], [-0.45, -0.3, 0.3]), "theta1"),
+}
+
+
+@pytest.mark.parametrize("name", list(_BETWEEN_SAMPLES))
+def test_operational_path_leaving_the_workspace_between_samples_is_rejected(name):
+    """A sinusoid's (or square-acceleration swing's) box and a polynomial's straight segment
+    are checked exactly (closest approach to joint 1's axis, crossing of theta1 = pi), not on
+    samples: each reference here passes a sampled check (9 x 9 x 9 grid, 200 points a segment)
+    and is refused, naming the joint whose limit its path crosses."""
+    cfg, samples, joint = _BETWEEN_SAMPLES[name]
+    check_reachable(MODEL, samples)                      # what a sampled check saw: all reachable
+    with pytest.raises(ValueError, match=rf"needs {joint} = .*outside the workspace"):
+        make_reference({"space": "operational", **cfg}, 3, MODEL.q_min, MODEL.q_max, model=MODEL)
+
+
+def test_operational_path_just_clear_of_the_hole_and_of_theta1_pi_is_accepted():
+    """The exact check is not conservative: the boxes and segments above moved 1e-6 m clear
+    of the inner radius, or to y >= 0.001 behind the axis (theta1 <= 3.13993 < 3.14), are accepted."""
+    clear = [
+        {"type": "sinusoid", "offset": [0.0125, 0.500001, 0.3], "amplitude": [0.1, 0.1, 0.05], "omega": _OMEGA},
+        {"type": "sinusoid", "offset": [-0.55, 0.101, 0.3], "amplitude": [0.05, 0.1, 0.05], "omega": _OMEGA},
+        {"type": "square_acceleration", "offset": [-0.0875, 0.400001, 0.25], "amplitude": [3.2, 3.2, 1.6],
+         "omega": [2 * math.pi] * 3},
+        {"type": "quintic", "times": [0.0, 2.0], "waypoints": [-0.3, 0.400001, 0.3, 0.3, 0.400001, 0.3]},
+        {"type": "cubic", "times": [0.0, 2.0], "waypoints": [-0.45, 0.3, 0.3, -0.45, 0.001, 0.3]},
+    ]
+    for cfg in clear:
+        make_reference({"space": "operational", **cfg}, 3, MODEL.q_min, MODEL.q_max, model=MODEL)
+
+
 def test_square_acceleration_integrates_its_square_wave():
     """qdd = +-A (the sign of cos(omega t)); qdot and q are its integrals (central differences,
     h = 1e-6, away from the switching instants: 1e-7 on qdot, 1e-6 on qdd); q in

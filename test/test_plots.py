@@ -169,24 +169,64 @@ def test_figure_numbers_from_the_scenario_headers() -> None:
     assert all(v != "—" for v in got.values())
 
 
+def _header_text(name: str) -> str:
+    """The scenario file's leading comment lines, joined (read here, not by figures.py)."""
+    lines = []
+    for line in (scenario_dir() / f"{name}.yaml").read_text().splitlines():
+        if not line.startswith("#"):
+            break
+        lines.append(line.lstrip("#").strip())
+    return " ".join(lines)
+
+
+def _numbers(text: str) -> list[float]:
+    return [float(v) for v in re.findall(r"-?\d+(?:\.\d+)?(?:e-?\d+)?", text)]
+
+
 def test_figures_main_runs_in_parallel_and_indexes(tmp_path: Path, capsys) -> None:
-    names = ["exp1_joint_pd_step", "exp12a_adaptive_link_cubic", "exp14_compliance_stiff_wall"]
+    """Five short runs, two at a time: the index has each one's report figure, its figure, the
+    report's statement from the scenario header (not the description), and the headline numbers:
+    exp2's steady offset next to the balance K_P (q_d - q) = g(q), exp17's force error f_d - h_e
+    next to the analytic rest force (the header's f = 0.06190 N for f_d = 0.07 N)."""
+    names = ["exp1_joint_pd_step", "exp2_joint_pd_no_gravity", "exp12a_adaptive_link_cubic",
+             "exp14_compliance_stiff_wall", "exp17_force_p"]
     out = tmp_path / "figures"
     assert figures_main([*names, "--out", str(out), "--duration-scale", "0.05", "--jobs", "2"]) == 0
     printed = capsys.readouterr().out
-    progress = re.findall(r"^\[(\d)/3\] (\S+) done in [\d.]+ s$", printed, re.M)
-    assert sorted(n for _, n in progress) == sorted(names) and sorted(k for k, _ in progress) == ["1", "2", "3"]
+    progress = re.findall(r"^\[(\d)/5\] (\S+) done in [\d.]+ s$", printed, re.M)
+    assert sorted(n for _, n in progress) == sorted(names) and sorted(k for k, _ in progress) == list("12345")
     for name in names:
         assert (out / f"{name}.png").read_bytes().startswith(PNG_SIGNATURE)
     index = (out / "index.md").read_text()
     rows = {line.split(" | ")[0].lstrip("| ").split(" ")[0]: line for line in index.splitlines()
             if re.match(r"\| exp\d", line)}
-    assert list(rows) == ["exp1_joint_pd_step", "exp12a_adaptive_link_cubic", "exp14_compliance_stiff_wall"]
-    for name, figure in [("exp1_joint_pd_step", "1"), ("exp12a_adaptive_link_cubic", "24-26"),
-                         ("exp14_compliance_stiff_wall", "13, 14")]:
-        cells = [c.strip() for c in rows[name].strip("|").split(" | ")]
-        assert cells[1] == figure and cells[2] == f"[{name}.png]({name}.png)"
-        assert Scenario.load(name).description in cells[5]
+    assert list(rows) == names
+    cells = {name: [c.strip() for c in row.strip("|").split(" | ")] for name, row in rows.items()}
+    for name, figure in [("exp1_joint_pd_step", "1"), ("exp2_joint_pd_no_gravity", "2"),
+                         ("exp12a_adaptive_link_cubic", "24-26"), ("exp14_compliance_stiff_wall", "13, 14"),
+                         ("exp17_force_p", "19")]:
+        assert cells[name][1] == figure and cells[name][2] == f"[{name}.png]({name}.png)"
+        statement, header = cells[name][5], _header_text(name)
+        # the header's text after its "Report experiment N (section S, figure F):" reference
+        assert len(statement) > 20 and header.lower().endswith(statement.lower()), (statement, header)
+        assert statement != Scenario.load(name).description
+    assert cells["exp2_joint_pd_no_gravity"][5].startswith("The same PD without gravity compensation: a steady-state")
     assert "final \\|e\\|" in rows["exp1_joint_pd_step"]
     assert "rest x =" in rows["exp14_compliance_stiff_wall"] and "(compliance)" in rows["exp14_compliance_stiff_wall"]
     assert "true I 0.1, F 0.2, G 1.962" in rows["exp12a_adaptive_link_cubic"]
+
+    # exp2: the steady offset, measured and predicted; the prediction e (3 digits) balances
+    # K_P e = g(q_d - e) to its rounding, theta1 about 0.017 rad as the report says
+    from rpp_sim.model import RppModel
+
+    measured, predicted = cells["exp2_joint_pd_no_gravity"][3], cells["exp2_joint_pd_no_gravity"][4]
+    assert "steady offset q_d - q (" in measured
+    offset = np.array(_numbers(predicted.split("steady offset (")[1].split(")")[0]))
+    kp, q_d = np.array([400.0, 380.0, 250.0]), np.array([0.3, -0.1, 0.1])
+    assert kp * offset == pytest.approx(RppModel().gravity(q_d - offset), rel=2e-3, abs=1e-9), offset
+    assert 0.015 < offset[0] < 0.02 and abs(offset[1]) < 1e-9 and 0 < offset[2] < 1e-3, offset
+    # exp17 (force P): the force error f_d - h_e; predicted 0.07 - 0.06190 N (the header's rest force)
+    measured, predicted = cells["exp17_force_p"][3], cells["exp17_force_p"][4]
+    assert "force error f_d - h_e = " in measured
+    (error,) = _numbers(predicted.split("force error ")[1].split(" N")[0])
+    assert error == pytest.approx(0.07 - 0.06190, abs=2e-5)

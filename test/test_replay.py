@@ -6,17 +6,20 @@ its ``main``) as a process, and what it publishes is recorded by the project's r
 compared message for message with the original bag: same count and order per topic, the CDR
 bytes as recorded (Fast DDS pads a payload published as raw bytes with up to 3 zero bytes to a
 multiple of 4: equal up to that padding, and exactly equal when the recorded length is already
-aligned), equal decoded values, the recorded QoS offered again, and the timing of the
-inter-message log-time gaps within the tolerances below at ``--rate 1`` and scaled at
-``--rate 2``. Then ``--topics``, ``--start-paused`` with the ``~/resume``, ``~/play_next`` and
-``~/is_paused`` services and the live ``rate`` parameter, ``--clock`` with ``--remap``,
-``--loop`` with ``~/stop``.
+aligned), equal decoded values, the recorded QoS offered again, the order across topics (see
+:func:`assert_merged_order`), and the timing of the inter-message log-time gaps within the
+tolerances below at ``--rate 1`` and scaled at ``--rate 2``. Then ``--topics``,
+``--start-paused`` with the ``~/resume``, ``~/play_next`` and ``~/is_paused`` services and the
+live ``rate`` parameter, ``--start-offset`` with ``--exclude-topics`` and ``~/pause`` midway,
+``--clock`` with ``--remap``, ``--loop`` with ``~/stop``, and the ``rpp replay`` command itself
+with ROS arguments after its options (``--ros-args -p rate:=5.0``).
 
 Regression: recorded runs are recomputed by a fresh controller configured from the bag
 (:func:`rpp_control.regression.check_bag`) bit for bit: exp1, exp1 with a live gain change and
 a law switch, the adaptive link (exp12a), compliance and impedance against the wall (exp13,
 exp15a: the impedance law reads h_e) and the admittance outer loop (exp16a: synchronised
-Cartesian references); a changed gain shows per joint where it acts.
+Cartesian references); a changed gain shows per joint where it acts, another law
+(``--set rpp_controller.controller=inverse_dynamics``) is "different" on every joint.
 """
 
 from __future__ import annotations
@@ -54,6 +57,11 @@ from rpp_msgs_py.recorder_node import RecorderNode, drain
 
 REPO = Path(__file__).resolve().parents[1]
 PLAYER = "/rpp_player"
+#: How the player is started: ``rpp_replay`` (the player module's main), or the ``rpp`` command's
+#: ``replay`` (its console script next to this interpreter, else its module).
+PLAYER_MODULE = (sys.executable, "-m", "rpp_msgs_py.player_node")
+_RPP_SCRIPT = Path(sys.executable).with_name("rpp")
+RPP_REPLAY = ((str(_RPP_SCRIPT),) if _RPP_SCRIPT.is_file() else (sys.executable, "-m", "rpp_control.cli")) + ("replay",)
 RUN_S = 0.3
 #: Timing tolerance of a replay, on /joint_states (see :func:`assert_timing`): the
 #: inter-message log-time gaps against the original's divided by the rate (median and 95th
@@ -102,12 +110,12 @@ class Session:
     recorder and a client node for the player's services and parameters."""
 
     def __init__(self, domain: int, bag: Path, tmp_path: Path, player_args: Sequence[str],
-                 record_topics: Sequence[str] = ()) -> None:
+                 record_topics: Sequence[str] = (), command: Sequence[str] = PLAYER_MODULE) -> None:
         env = localhost_env(domain)
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
         self.log = tmp_path / "player.log"
         with open(self.log, "wb") as log:
-            self.player = subprocess.Popen([sys.executable, "-m", "rpp_msgs_py.player_node", str(bag), *player_args],
+            self.player = subprocess.Popen([*command, str(bag), *player_args],
                                            env=env, stdout=log, stderr=subprocess.STDOUT)
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
@@ -132,6 +140,16 @@ class Session:
             self.executor.spin_once(timeout_sec=0.0)
             time.sleep(0.005)
             assert time.monotonic() < deadline, f"timed out waiting for {what}\n{self.log.read_text()[-3000:]}"
+
+    def spin_for(self, seconds: float) -> None:
+        """Record what comes for ``seconds`` of wall time."""
+        deadline = time.monotonic() + seconds
+        self.spin_until(lambda: time.monotonic() >= deadline)
+
+    def counts(self, topics: Sequence[str]) -> dict[str, int]:
+        """Messages recorded so far on ``topics``."""
+        counts = self.recorder.message_counts()
+        return {t: counts.get(t, 0) for t in topics}
 
     def wait_subscribed(self, topics: Sequence[str]) -> None:
         """Until the recorder reads every topic from the player (its side of the match)."""
@@ -175,9 +193,10 @@ class Session:
 
 
 @contextmanager
-def session(bag: Path, tmp_path: Path, *player_args: str, record_topics: Sequence[str] = ()) -> Iterator[Session]:
+def session(bag: Path, tmp_path: Path, *player_args: str, record_topics: Sequence[str] = (),
+            command: Sequence[str] = PLAYER_MODULE) -> Iterator[Session]:
     with DomainLease() as domain:
-        s = Session(domain, bag, tmp_path, player_args, record_topics)
+        s = Session(domain, bag, tmp_path, player_args, record_topics, command)
         try:
             yield s
         finally:
@@ -228,6 +247,23 @@ def assert_timing(original: list[Msg], replayed: list[Msg], rate: float) -> dict
     return stats
 
 
+def assert_merged_order(original: dict[str, list[Msg]], replayed: dict[str, list[Msg]]) -> int:
+    """Across topics: taken in the order the player published them, the replayed messages come
+    in the original's log-time order. The player publishes every topic from one thread, so the
+    DDS source timestamps of its messages (the replayed bag's publish times) give that order
+    exactly; the replayed log times (the recorder's receive times, one reader per topic) do not,
+    and no timing tolerance is needed. Ties are allowed on both sides (two messages published
+    within the clock's resolution, or logged at the same time in the original: the recorder
+    holds log times non-decreasing across topics, so equal ones occur). ``replayed[t][k]`` is
+    ``original[t][k]`` (the caller checked counts and bytes). Returns the number of ties."""
+    pairs = sorted((b.publish_time, a.log_time) for topic, messages in replayed.items()
+                   for a, b in zip(original.get(topic, []), messages))
+    assert len(pairs) == sum(len(v) for v in replayed.values())
+    backwards = [(k, pairs[k], pairs[k + 1]) for k in range(len(pairs) - 1) if pairs[k + 1][1] < pairs[k][1]]
+    assert not backwards, f"{len(backwards)} messages published before one logged earlier: {backwards[:3]}"
+    return sum(a[0] == b[0] for a, b in zip(pairs, pairs[1:]))
+
+
 def events_of(messages: list[Msg], nodes: set[str] | None = None) -> list[Msg]:
     """The /parameter_events messages of ``nodes`` (None: of any node)."""
     return [m for m in messages if nodes is None or deserialize_message(m.data, ParameterEvent).node in nodes]
@@ -251,8 +287,9 @@ def test_replay_publishes_every_message_as_recorded_with_its_qos_and_timing(orig
         for key in ("reliability", "durability"):
             assert {p[key] for p in replayed_qos[topic]} == {p[key] for p in recorded_qos[topic]}, (topic, key)
     assert {p["durability"] for p in replayed_qos["/robot_description"]} == {"transient_local"}
+    ties = assert_merged_order(recorded, {t: replayed.get(t, []) for t in types})
     stats = assert_timing(recorded["/joint_states"], replayed["/joint_states"], rate=1.0)
-    print(f"rate 1 /joint_states gap error: {stats}")
+    print(f"rate 1 /joint_states gap error: {stats}; {ties} ties in publish time across topics")
 
 
 def test_replay_at_rate_2_with_start_paused_play_next_and_resume(original: Path, tmp_path: Path) -> None:
@@ -295,6 +332,50 @@ def test_replay_at_rate_2_with_start_paused_play_next_and_resume(original: Path,
     print(f"rate 2 /joint_states gap error: {stats}")
 
 
+def test_replay_from_a_start_offset_without_excluded_topics_and_paused_midway(original: Path,
+                                                                             tmp_path: Path) -> None:
+    """``--start-offset S`` counts from the bag's start, its first message: the latched ones and
+    the recorder's start-up come about 1 s before the simulation, so S is measured from there,
+    here to the middle of the run's /joint_states. Exactly the messages logged at or after start
+    + S are played, each topic's as recorded, and none of the ``--exclude-topics``. ``~/pause``
+    once playing (at rate 0.02, the 60 ms left last 3 s): ``~/is_paused`` says so and nothing
+    plays for 0.5 s; ``~/resume`` plays the rest, and the pause is a gap of its length between
+    two replayed states on top of the scaled recorded one."""
+    recorded, _, types = load(original)
+    start = min(m.log_time for v in recorded.values() for m in v)
+    states = recorded["/joint_states"]
+    offset_s = round((states[len(states) // 2].log_time - start) * 1e-9, 6)
+    first = start + int(round(offset_s * 1e9))
+    assert offset_s > 0.5 and states[0].log_time < first < states[-1].log_time, offset_s
+    excluded = ["/rpp/ee_pose", "/rpp/controller/error"]
+    played = [t for t in types if t not in excluded]
+    expected = {t: [m for m in recorded.get(t, []) if m.log_time >= first] for t in played}
+    total = sum(len(v) for v in expected.values())
+    assert 100 < total < sum(len(v) for v in recorded.values()) and expected["/robot_description"] == []
+    rate = 0.02
+    with session(original, tmp_path, "--start-offset", str(offset_s), "--exclude-topics", *excluded,
+                 "--rate", str(rate), "--wait-for-subscribers", "1", record_topics=list(types)) as s:
+        s.wait_subscribed(played)
+        s.spin_until(lambda: s.counts(["/joint_states"])["/joint_states"] > 0, what="the first state")
+        assert s.trigger("pause").success
+        assert s.trigger("is_paused").success
+        s.spin_for(0.3)                        # what was in flight arrives
+        paused = s.counts(played)
+        s.spin_for(0.5)
+        assert s.counts(played) == paused, "nothing plays while paused"
+        assert sum(paused.values()) < total
+        assert s.trigger("resume").success and not s.trigger("is_paused").success
+        replayed = s.finish()
+    replayed["/parameter_events"] = events_of(replayed.get("/parameter_events", []),
+                                              {"/rpp_controller", "/rpp_sim", "/rpp_recorder"})
+    for topic in played:
+        assert_same_messages(expected[topic], replayed.get(topic, []), types[topic], topic)
+    for topic in excluded:
+        assert not replayed.get(topic), f"{topic} was excluded"
+    pause = max(gap_errors(expected["/joint_states"], replayed["/joint_states"], rate))
+    assert pause >= 0.75, f"the pause (>= 0.8 s) shows as a gap: {pause:.3f} s"
+
+
 def test_replay_clock_and_remap(original: Path, tmp_path: Path) -> None:
     """``--clock 200``: /clock from the bag's time, the recorded /clock not played;
     ``--remap``: /joint_states goes out as /replay/joint_states."""
@@ -328,6 +409,30 @@ def test_replay_loops_until_stopped(original: Path, tmp_path: Path) -> None:
         replayed = s.finish()
     statuses = replayed["/rpp/sim/status"]
     assert [m.data for m in statuses[: 3 * n]] == [padded(m.data) for m in recorded["/rpp/sim/status"]] * 3
+
+
+def test_rpp_replay_command_takes_ros_args_after_its_options(original: Path, tmp_path: Path) -> None:
+    """``rpp replay BAG --rate 1 ... --ros-args -p rate:=5.0`` (the ``rpp`` command, as a process):
+    the ROS parameter reaches the player and wins over ``--rate`` (the ``rate`` it reports, and a
+    span of a fifth of the recorded one, within 0.8-1 x plus 0.15 s for lateness), and every
+    message of the topics played is published, as recorded."""
+    recorded, _, types = load(original)
+    played = ["/rosout", "/rpp/sim/status", "/diagnostics", "/joint_states"]
+    with session(original, tmp_path, "--topics", *played, "--rate", "1", "--start-paused",
+                 "--wait-for-subscribers", "1", "--ros-args", "-p", "rate:=5.0", command=RPP_REPLAY) as s:
+        s.wait_subscribed(played)
+        rate = s.call(GetParameters, f"{PLAYER}/get_parameters", GetParameters.Request(names=["rate"]))
+        assert parameter_value_to_python(rate.values[0]) == 5.0
+        assert s.trigger("resume").success
+        replayed = s.finish()
+    assert "at rate 5:" in s.log.read_text()
+    assert {t: len(replayed.get(t, [])) for t in played} == {t: len(recorded[t]) for t in played}
+    for topic in played:
+        assert_same_messages(recorded[topic], replayed[topic], types[topic], topic)
+    sent = sorted(m.publish_time for t in played for m in replayed[t])
+    logged = sorted(m.log_time for t in played for m in recorded[t])
+    span, scaled = (sent[-1] - sent[0]) * 1e-9, (logged[-1] - logged[0]) * 1e-9 / 5.0
+    assert 0.8 * scaled <= span <= scaled + 0.15, (span, scaled)
 
 
 def test_replay_of_a_broken_bag_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -372,6 +477,15 @@ def test_exp1_is_reproduced_bit_for_bit_and_a_gain_change_shows_where_it_acts(
     assert "different" in out and "theta1" in out
     with pytest.raises(AssertionError, match="does not reproduce"):
         assert_controller_unchanged(bag, ["rpp_controller.joint_pd.kp=[500,380,250]"])
+    # another law: different from the first command on, on every joint, each in the report
+    law = check_bag(bag, ["rpp_controller.controller=inverse_dynamics"])
+    assert not law.identical and law.compared == report.compared and law.first_difference_t == 0.0
+    assert min(law.max_difference.values()) > 1.0, law.max_difference
+    assert replay_main([str(bag), "--check", "--set", "rpp_controller.controller=inverse_dynamics"]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1] == "different (first at t = 0.000 s)"
+    per_joint = {line.split()[0]: float(line.split()[1]) for line in lines[3:6]}
+    assert per_joint == pytest.approx(law.max_difference, rel=1e-5)
     with pytest.raises(ValueError, match="no parameter"):
         check_bag(bag, ["rpp_controller.joint_pd.nonsense=1"])
     assert check_main([str(bag), "--set", "rpp_sim.dt=0.002"]) == 2

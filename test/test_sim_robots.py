@@ -2,7 +2,8 @@
 gravity of the adaptive experiment (section 5.10), I qdd + F qd + G sin q = tau.
 
 The first tests need no DDS (the Simulation core and the parameter table's checks);
-the last one runs a real SimNode for the link in lockstep with a hand-written PD node."""
+then a real SimNode runs the link in lockstep with a hand-written PD node, and the harness
+refuses a scenario whose controller models another robot than the simulated one."""
 
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from rpp_control.scenario import Scenario
 from rpp_msgs_py import convert, topics
 from rpp_sim.model import ROBOTS, Link1DofModel, RppModel, load_model
 from rpp_sim.sim_node import PER_JOINT, SimNode, parameter_specs, sim_config
@@ -186,3 +188,18 @@ def test_link1dof_in_lockstep_over_dds(ros_context):
     with pytest.raises(ValueError, match="wall.enabled.*link1dof"):
         SimNode(context=context, parameter_overrides=[Parameter("robot", value="link1dof"),
                                                       Parameter("wall.enabled", value=True)])
+
+
+@pytest.mark.parametrize("name, override, sim_robot, controller_robot", [
+    ("exp12a_adaptive_link_cubic", "rpp_controller.robot=rpp", "link1dof", "rpp"),
+    ("exp1_joint_pd_step", "rpp_controller.robot=link1dof", "rpp", "link1dof"),
+])
+def test_harness_refuses_a_controller_modelling_another_robot(rpp_harness, name, override, sim_robot,
+                                                              controller_robot):
+    """A scenario whose controller models another robot than the one simulated is refused
+    by the harness before anything starts: ValueError naming both, and no bag written."""
+    scenario = Scenario.load(name).with_overrides([override])
+    with pytest.raises(ValueError, match=rf"rpp_sim.robot '{sim_robot}' and rpp_controller.robot "
+                                         rf"'{controller_robot}' differ"):
+        rpp_harness.run(scenario)
+    assert list(rpp_harness.workdir.glob("*.mcap")) == []

@@ -275,3 +275,40 @@ def test_sim_node_sets_the_wall_live_over_dds(ros_context):
         executor.shutdown(timeout_sec=0)
         peer.destroy_node()
         sim.destroy_node()
+
+
+def test_a_live_stiffness_and_damping_change_moves_the_rest_over_dds(rpp_harness):
+    """Experiment 15a (impedance against the x wall at 0.6, K = 5) over DDS; at 2 s, at rest,
+    the wall is made stiff and damped through rpp_sim's parameter services (K = 200, D = 3).
+    Every published h_e is the wall force of its state, K p + D pdot with the (K, D) in force:
+    the old pair before the change, the new one from a state within 0.3 s of it on (the damping
+    term visibly nonzero in the transient). The run rests at the impedance balance
+    K_P (x_d - x) = K (x - x_w) of each K: 0.645986 before, 0.628052 after (control-laws.md;
+    experiment 15b's number), 1e-4 m and 1e-3 of the force."""
+    from rpp_control.scenario import Scenario
+
+    scenario = Scenario.load("exp15a_impedance_soft_wall")
+    with rpp_harness.start(scenario, duration=4.0) as live:
+        live.spin_until_sim_time(2.0)
+        results = live.set_parameters("rpp_sim", **{"wall.stiffness": 200.0, "wall.damping": 3.0})
+        assert all(r.successful for r in results), [r.reason for r in results]
+        result = live.finish()
+    x = np.array([MODEL.ee_position(q) for q in result.q])
+    v = np.array([MODEL.ee_velocity(q, qd) for q, qd in zip(result.q, result.qdot)])
+    h = result.signals["contact_wrench"]["force"]
+    assert np.allclose(result.signals["contact_wrench"]["t"], result.t, atol=1e-9)
+
+    def wall_force(k: float, d: float) -> np.ndarray:
+        p, pdot = x[:, 0] - 0.6, v[:, 0]
+        return np.where(p > 0, np.maximum(k * p + d * pdot, 0.0), 0.0)
+
+    old, new = np.abs(h[:, 0] - wall_force(5.0, 0.0)) < 1e-12, np.abs(h[:, 0] - wall_force(200.0, 3.0)) < 1e-12
+    k_change = int(np.argmax(~old))
+    assert 2.0 <= result.t[k_change] < 2.3
+    assert old[:k_change].all() and new[k_change:].all() and not h[:, 1:].any()
+    assert np.abs(3.0 * v[k_change:, 0]).max() > 1e-3            # the damping term acts in the transient
+    kp, x_d = 300.0, MODEL.ee_position(np.array([0.1, -0.1, 0.1]))[0]
+    for k, stiffness in ((k_change - 1, 5.0), (-1, 200.0)):
+        rest = (kp * x_d + stiffness * 0.6) / (kp + stiffness)
+        assert abs(x[k, 0] - rest) < 1e-4 and abs(h[k, 0] / (stiffness * (rest - 0.6)) - 1.0) < 1e-3, (k, x[k, 0])
+    assert round((kp * x_d + 200.0 * 0.6) / (kp + 200.0), 6) == 0.628052

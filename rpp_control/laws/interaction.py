@@ -12,7 +12,8 @@ with an exact model, the end effector then obeys xdd = xdd_command, whatever the
 Gains are diagonal, one value per frame-0 axis: M_d (md, kg), K_P (kp, N/m), K_D (kd,
 N s/m), and for the force laws the set-point f_d (N), K_F (kf, m/N), K_I (ki, m/(N s)).
 ``damping: ratio`` replaces K_D by 2 zeta sqrt(M_d K_P) per axis (ros2_controllers'
-admittance convention: a stiffness change keeps the damping ratio).
+admittance convention: a stiffness change keeps the damping ratio), for the laws with an
+M_d: impedance, force, parallel (compliance has none: :class:`ComplianceControl`).
 
 Sampling. At control (and integration) step h each axis of the resolved-acceleration laws
 is the semi-implicit Euler map of M_d xdd + K_D xd + k_eff x = ..., stable only if
@@ -121,6 +122,12 @@ class ComplianceControl(OperationalPDGravity):
     free axes at x_d. (The report's J_Ad with the orientation error is J_A here: the task
     is position only.) ``gravity_compensation`` as for ``operational_pd``; the report's law
     is the default, ``measured`` (g(q)).
+
+    No ``damping: ratio`` here: K_D = 2 zeta sqrt(M K_P) needs a mass, and compliance has no
+    M_d; the mass its K_P and K_D act on is the arm's own B_A(q) = J_A^-T B J_A^-1, which varies
+    with the configuration (along x from m3 up), so a ratio would set a K_D that changes with
+    q, or one right at one pose only. K_D is given raw, as in the report (control-laws.md,
+    "Gains users expect": the ratio is for the laws with an apparent mass, M_d or M_t).
     """
 
     name = "compliance"
@@ -210,6 +217,19 @@ class _ForceLaw(_MassDamperLaw):
     The state survives gain changes (f_d, K_F, K_I, ...: nothing re-seeds it); only a
     switch-in seeds it afresh. ``published_state``: x_F (``x_F.x``, ``x_F.y``, ``x_F.z``),
     the position the inner loop tracks.
+
+    Seeding at switch-in, a choice: the integral starts at zero (control-laws.md: "x_r is the
+    end-effector position when the law is switched in", "the integrator starting at zero"), so
+    x_F opens at x_r + K_F (f_d - h_e) (force) or K_F (f_d - h_e) (parallel), a step of
+    K_F (f_d - h_e) from x when the contact force is not already f_d. That step is intended: it
+    is the law's proportional answer to the force error it meets, the same a P law (K_I = 0)
+    gives and the same each experiment (17-20) opens with, so the torque at the switch is
+    exactly what the new law commands at that state, never more (bumpless in the issue's
+    sense). Seeding the integral with -K_F (f_d - h_e) / K_I instead, to start at x_F = x, would
+    (a) be possible on PI axes only, (b) change the PI transients of experiments 18 and 20 away
+    from the report's, and not reach far: experiment 18 would need K_I integral = -0.7 m, beyond
+    its 0.25 m clamp, and (c) not help the parallel law, whose inner loop tracks x_d + x_F, away
+    from x whatever the integral. With f_d = h_e at switch-in x_F = x exactly.
     """
 
     reseed_on = ()
