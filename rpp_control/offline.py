@@ -370,4 +370,5 @@ def run_core(core: OfflineCore) -> OfflineResult:
                                  "force": np.array(wrench_forces).reshape(-1, 3)}
     joint_names = tuple(sim.model.joint_names)
     return OfflineResult(core.scenario, None, status, wall, signals,  # type: ignore[arg-type]  # no bag
-                         joint_names, joint_names if law.space == "joint" else tuple(topics.FRAME0_AXES))
+                         joint_names=joint_names,
+                         error_axes=joint_names if law.space == "joint" else tuple(topics.FRAME0_AXES))
