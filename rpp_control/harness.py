@@ -837,7 +837,10 @@ class LiveRun:
             proc.wait(timeout=20)
         except subprocess.TimeoutExpired:
             proc.kill()
-            raise RunError("the recorder did not close its bag within 20 s of SIGINT")
+            tail = self._output.get("rpp_recorder")
+            said = tail.text().strip()[-4000:] if tail is not None else ""
+            raise RunError("the recorder did not close its bag within 20 s of SIGINT"
+                           + (f"; its last output (thread tracebacks after 12 s):\n{said}" if said else ""))
 
     def close(self) -> None:
         for proc in self.procs.values():

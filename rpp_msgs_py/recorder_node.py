@@ -22,6 +22,7 @@ logged and left out. Live changes are recorded on /parameter_events.
 
 from __future__ import annotations
 
+import faulthandler
 import signal
 import threading
 import time
@@ -68,6 +69,8 @@ POLL_PERIOD_S = 0.01
 #: turn (at most; ~0.2 ms each, rebuilding rclpy's wait set from every entity of the node):
 #: the latency of its parameter services and of the answers to its parameter requests.
 STANDARD_TURN_PERIOD_S = 0.05
+#: Seconds after a stop request at which a recorder still closing prints every thread's traceback.
+CLOSE_TRACEBACK_AFTER_S = 12.0
 CHUNK_SIZE_RANGE = (1024, 1 << 30)
 #: How often the graph is searched for new nodes (their parameters are recorded), at most.
 NODE_DISCOVERY_PERIOD_S = 0.1
@@ -465,11 +468,15 @@ class RecorderNode(Node):
                 self._bag.flush()
 
 
-def drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: int = 3) -> None:
+def drain(executor: SingleThreadedExecutor, recorder: RecorderNode, idle_spins: int = 3,
+          timeout_s: float = 2.0) -> None:
     """Record what DDS has already delivered but no callback has taken yet (before a
-    close on SIGINT/SIGTERM): spin until ``idle_spins`` consecutive spins record nothing."""
+    close on SIGINT/SIGTERM): spin until ``idle_spins`` consecutive spins record nothing, or
+    for ``timeout_s`` at most (nodes still running after the run, e.g. two whose periodic
+    messages interleave, never leave the topics quiet for long)."""
     idle = 0
-    while idle < idle_spins:
+    deadline = time.monotonic() + timeout_s
+    while idle < idle_spins and time.monotonic() < deadline:
         before = sum(recorder.message_counts().values())
         recorder.take_all()
         executor.spin_once(timeout_sec=0.01)
@@ -512,6 +519,9 @@ def main(args: list[str] | None = None) -> None:
                 next_turn = now + STANDARD_TURN_PERIOD_S
                 executor.spin_once(timeout_sec=0.0)
             stop.wait(POLL_PERIOD_S)
+        # Should the close hang anyway, the threads' tracebacks go to stderr (the harness shows
+        # a node's last output when it gives up on it).
+        faulthandler.dump_traceback_later(CLOSE_TRACEBACK_AFTER_S, exit=False)
         finish_parameter_requests(executor, recorder)
         drain(executor, recorder)
     except ExternalShutdownException:
