@@ -162,6 +162,17 @@ def controller_model(values: Mapping[str, Any]) -> ArmModel:
     return load_model(values["robot"], values["robot_parameters_file"] or None, scale)
 
 
+def waits_for_reference(values: Mapping[str, Any], generator: ReferenceGenerator | None, sim_realtime: bool) -> bool:
+    """Whether the controller waits for the reference topic state by state: reference.type
+    topic (no ``generator``) with reference.topic_rate > 0, in lockstep only
+    (reference.topic_sync; ``sim_realtime``: the simulator steps in real time). In real time a
+    state cannot wait for an outer loop without missing its deadline: the latest reference answers it."""
+    if generator is not None or values["reference.topic_rate"] == 0:
+        return False
+    sync = values["reference.topic_sync"]
+    return sync == "lockstep" or (sync == "auto" and not sim_realtime)
+
+
 def _at_rest(ref: Reference) -> Reference:
     """What holding a reference means: its position, with no velocity or acceleration (a held
     outer-loop frame would otherwise keep asking for the velocity it had when its node died)."""
@@ -290,13 +301,8 @@ class ControllerNode(Node):
                                       "holding the last one (at rest: its velocity and acceleration zeroed)")
 
     def _synchronised(self) -> bool:
-        """Whether the reference topic is waited for, state by state: reference.type topic with
-        reference.topic_rate > 0, in lockstep only (reference.topic_sync). In real time a state
-        cannot wait for an outer loop without missing its deadline: the latest reference answers it."""
-        if self.params.config.reference is not None or self.params.values["reference.topic_rate"] == 0:
-            return False
-        sync = self.params.values["reference.topic_sync"]
-        return sync == "lockstep" or (sync == "auto" and not self._sim_realtime)
+        """:func:`waits_for_reference` with this node's values and what the simulator said."""
+        return waits_for_reference(self.params.values, self.params.config.reference, self._sim_realtime)
 
     def _on_sim_status(self, msg: String) -> None:
         """reference.topic_sync auto: the simulator steps in real time when its status carries the

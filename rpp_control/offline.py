@@ -56,7 +56,7 @@ from rpp_sim.simulator import DivergenceError, Simulation
 from .admittance import AdmittanceState, admittance_step, compliant_frame
 from .admittance_node import AdmittanceConfig, admittance_config
 from .admittance_node import parameter_specs as admittance_specs
-from .controller_node import ControllerConfig, controller_config, controller_model
+from .controller_node import ControllerConfig, controller_config, controller_model, waits_for_reference
 from .controller_node import parameter_specs as controller_specs
 from .harness import RunResult, check_run
 from .laws import RobotState
@@ -138,7 +138,7 @@ def build_offline(scenario: Scenario | str, duration: float | None = None) -> Of
                          f"rpp_sim.publish_rate.contact_wrench = {sim_values['publish_rate.contact_wrench']:g} Hz "
                          "skips states (the DDS run then answers after a wall-time wait): offline runs need the "
                          "wrench every step (0)")
-    synced = config.reference is None and ctrl_values["reference.topic_rate"] > 0
+    synced = waits_for_reference(ctrl_values, config.reference, sim_realtime=False)   # lockstep only
     if synced and core.admittance is None:
         raise ValueError(f"{name}: rpp_controller waits for a reference on {topics.REFERENCE_COMMAND} or "
                          f"{topics.CARTESIAN_REFERENCE_COMMAND} (reference.topic_rate > 0) that no node of the "
@@ -239,7 +239,7 @@ def run_core(core: OfflineCore) -> OfflineResult:
     wrench_throttle = topics.SimTimeThrottle(sv["publish_rate.contact_wrench"])
     state_throttle = topics.SimTimeThrottle(cv["state_publish_rate"])
     reference_throttle = topics.SimTimeThrottle(cv["reference.topic_rate"])
-    synced = generator is None and cv["reference.topic_rate"] > 0
+    synced = waits_for_reference(cv, generator, sim_realtime=False)
     needs_wrench = law.needs_wrench
     adm, adm_model, adm_values = core.admittance, core.admittance_model, core.admittance_values or {}
     adm_throttle = topics.SimTimeThrottle(adm_values.get("rate", 0.0))

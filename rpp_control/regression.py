@@ -54,7 +54,7 @@ from rpp_msgs_py import cdr, convert, topics
 from rpp_msgs_py.bag import (BagError, iter_bag_messages, open_summary, read_metadata, read_parameter_changes,
                              run_metadata_from_records)
 
-from .controller_node import controller_config, controller_model, parameter_specs
+from .controller_node import controller_config, controller_model, parameter_specs, waits_for_reference
 from .laws import RobotState
 from .trajectory import CartesianReference, JointReference, Reference, check_reachable, in_space
 
@@ -284,10 +284,7 @@ def check_bag(bag: str | Path, overrides: Sequence[str] = ()) -> RegressionRepor
     sim_realtime = _simulator_steps_in_real_time(run)
     for _, _, data in inputs[topics.JOINT_STATES]:
         stamp, a = codec.arrays(data)
-        # As ControllerNode._synchronised: waited for in lockstep only (reference.topic_sync).
-        sync = cfg.values["reference.topic_sync"]
-        synced = (cfg.config.reference is None and cfg.values["reference.topic_rate"] > 0
-                  and (sync == "lockstep" or (sync == "auto" and not sim_realtime)))
+        synced = waits_for_reference(cfg.values, cfg.config.reference, sim_realtime)
         needs_reference = synced and throttle.due(stamp)
         queue = commands.get(stamp)
         if not queue:
