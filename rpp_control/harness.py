@@ -65,6 +65,8 @@ NODE_MODULES = {"rpp_sim": "rpp_sim.sim_node", "rpp_controller": "rpp_control.co
                 "rpp_admittance": "rpp_control.admittance_node", "rpp_recorder": "rpp_msgs_py.recorder_node"}
 #: The order nodes start in (the simulator last: it starts the run once its readers are there).
 START_ORDER = ("rpp_recorder", "rpp_controller", "rpp_admittance", "rpp_sim")
+#: The rpp_recorder parameters every run sets itself.
+HARNESS_RECORDER_PARAMETERS = ("output", "topics", "run_metadata")
 #: A node whose death starves another one: the topic it publishes and the node that waits for it.
 WAITED_FOR = {"rpp_admittance": (topics.CARTESIAN_REFERENCE_COMMAND, "rpp_controller")}
 
@@ -556,7 +558,8 @@ def check_bag_path(bag: Path) -> None:
         raise ValueError(f"cannot write the bag {bag}: {ancestor} is not writable")
 
 
-def _params_file(scenario: Scenario, duration: float, path: Path, processes: bool, bag: Path) -> Path:
+def _params_file(scenario: Scenario, duration: float, path: Path, processes: bool, bag: Path,
+                 recorder: dict[str, Any] | None = None) -> Path:
     """The run's params file, for a scenario checked by :func:`check_run` (values coerced:
     floats are written as floats, so that rcl's parser takes every list)."""
     # The run's length is ``duration`` alone (Scenario refuses rpp_sim.duration); the harness owns start and exit.
@@ -567,7 +570,7 @@ def _params_file(scenario: Scenario, duration: float, path: Path, processes: boo
         **{node: {"ros__parameters": scenario.node_parameters(node)} for node in scenario.nodes if node != "rpp_sim"},
         "rpp_recorder": {"ros__parameters": {"output": str(bag), "topics": list(RUN_TOPICS), "run_metadata": json.dumps(
             {"name": scenario.name, "description": scenario.description, "duration": duration,
-             **{n: {"ros__parameters": p} for n, p in scenario.parameters.items()}})}},
+             **{n: {"ros__parameters": p} for n, p in scenario.parameters.items()}}), **(recorder or {})}},
     }
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -614,7 +617,7 @@ class LiveRun:
     simulator's status and owns the clients used to act on the graph."""
 
     def __init__(self, harness: "Harness", scenario: Scenario, duration: float, bag: Path, processes: bool,
-                 timeout: float) -> None:
+                 timeout: float, recorder_parameters: dict[str, Any] | None = None) -> None:
         self.harness, self.scenario, self.duration, self.bag = harness, scenario, duration, bag
         self.processes, self.timeout = processes, timeout
         self.realtime = scenario.node_parameters("rpp_sim").get("mode", "lockstep") == "realtime"
@@ -638,7 +641,7 @@ class LiveRun:
         # so that not even a SIGKILL of this process leaves it behind once the run is stepping.
         handle, name = tempfile.mkstemp(prefix=f"rpp_{bag.stem}_", suffix=".params.yaml")
         os.close(handle)
-        self.params_file = _params_file(scenario, duration, Path(name), processes, bag)
+        self.params_file = _params_file(scenario, duration, Path(name), processes, bag, recorder_parameters)
         self._started = time.monotonic()
         try:
             self._start_nodes()
@@ -898,19 +901,24 @@ class Harness:
         return self._workdir
 
     def start(self, scenario: Scenario, *, duration: float | None = None, bag: str | Path | None = None,
-              processes: bool = False, timeout: float | None = None) -> LiveRun:
+              processes: bool = False, timeout: float | None = None,
+              recorder_parameters: dict[str, Any] | None = None) -> LiveRun:
         """Start the graph for ``scenario`` for ``duration`` s of sim time (default: the
         scenario's); the returned LiveRun ends with :meth:`LiveRun.finish`. The scenario,
         duration and bag path are checked first (:func:`check_run`): a ValueError then, and
         nothing written or started. ``timeout`` (wall s) bounds the whole run; by default it
-        follows from the run: :func:`default_timeout`."""
+        follows from the run: :func:`default_timeout`. ``recorder_parameters``: rpp_recorder
+        parameters besides the ones the harness sets (e.g. ``chunk_size``, ``idle_priority``)."""
+        owned = sorted(set(recorder_parameters or {}) & set(HARNESS_RECORDER_PARAMETERS))
+        if owned:
+            raise ValueError(f"recorder_parameters: {owned} are set by the harness")
         bag = Path(bag) if bag is not None else self.workdir / f"{scenario.name}_{self._runs + 1}.mcap"
         scenario, run_duration = check_run(scenario, duration, bag)
         self._runs += 1
         bag.parent.mkdir(parents=True, exist_ok=True)
         if timeout is None:
             timeout = default_timeout(scenario, run_duration)
-        return LiveRun(self, scenario, run_duration, bag, processes, timeout)
+        return LiveRun(self, scenario, run_duration, bag, processes, timeout, recorder_parameters)
 
     def run(self, scenario: Scenario, *, on_status: Callable[[dict[str, Any]], None] | None = None,
             **kwargs: Any) -> RunResult:

@@ -18,6 +18,11 @@ excepted) for its parameters through the standard ``/<node>/list_parameters`` an
 answers taken by timers on the executor, never waiting in a callback, so the streams
 keep being recorded; a node that does not answer within ``PARAMETER_TIMEOUT_S`` is
 logged and left out. Live changes are recorded on /parameter_events.
+
+Its middleware threads, which wake for every sample, run under SCHED_IDLE (``idle_priority``,
+:mod:`rpp_msgs_py.idle`) so that they use only CPU time the loop leaves free; its main thread,
+which takes and writes what they queued every ``POLL_PERIOD_S``, stays at normal priority and
+watches how late messages arrive: too late, and the middleware threads go back to normal.
 """
 
 from __future__ import annotations
@@ -56,6 +61,7 @@ from rpp_msgs_py.bag import (
     qos_profile_to_dict,
     type_hash_from_share,
 )
+from rpp_msgs_py import idle
 from rpp_msgs_py.dds import configure_middleware
 from rpp_msgs_py.params import refuse_unknown_parameters
 
@@ -92,7 +98,8 @@ class RecorderConfig:
     output: path of the .mcap file. topics: absolute topic names; empty = every
     topic of the graph. discovery_period [s]: how often the graph is searched for
     new topics. chunk_size [bytes]: chunk size target. flush_period [s]: longest
-    time a received message stays in memory before reaching the OS.
+    time a received message stays in memory before reaching the OS. idle_priority: the
+    recorder process's middleware threads under SCHED_IDLE (:mod:`rpp_msgs_py.idle`).
     """
 
     output: str
@@ -102,6 +109,7 @@ class RecorderConfig:
     flush_period: float = 1.0
     run_metadata: str = ""
     record_parameters: bool = True
+    idle_priority: bool = True
 
     def __post_init__(self) -> None:
         if not self.output:
@@ -161,7 +169,8 @@ class RecorderNode(Node):
 
     Parameters (read-only, see :class:`RecorderConfig`): ``output``, ``topics``,
     ``discovery_period``, ``chunk_size``, ``flush_period``, ``run_metadata``,
-    ``record_parameters``. In-process users pass them
+    ``record_parameters``, ``idle_priority`` (applied by :func:`main` only: in-process, the
+    threads are the host process's). In-process users pass them
     as ``parameter_overrides`` and poll :meth:`message_counts`, e.g. until N joint
     states are in. Thread-safe: :meth:`message_counts` and :meth:`close` may be called
     from another thread than the one spinning the node.
@@ -178,6 +187,10 @@ class RecorderNode(Node):
             flush_period_ns=int(self.config.flush_period * 1e9),
         )
         self._subscriptions_by_topic: dict[str, Subscription] = {}
+        self._subscribed_ns: dict[str, int] = {}
+        #: The largest delivery lag [ns] (receive - source time) of a message taken since the
+        #: last reset to 0 (messages a transient-local writer had sent before the subscription left out).
+        self.worst_lag_ns = 0
         self._unrecordable: set[str] = set()
         self._last_log_time_ns = 0
         self._fetches: dict[str, _ParameterFetch] = {}
@@ -244,7 +257,18 @@ class RecorderNode(Node):
                 ParameterType.PARAMETER_BOOL,
             ),
         ).value
+        idle_priority = self.declare_parameter(
+            "idle_priority",
+            True,
+            _read_only(
+                "the recorder process's middleware threads under SCHED_IDLE (rpp_msgs_py.idle): they take only "
+                "CPU time the other processes leave, back to normal priority when a message arrives "
+                f"{idle.LAG_LIMIT_S:g} s late; where that cannot be undone (no CAP_SYS_NICE), normal priority",
+                ParameterType.PARAMETER_BOOL,
+            ),
+        ).value
         return RecorderConfig(
+            idle_priority=idle_priority,
             output=output,
             topics=tuple(topics or ()),
             discovery_period=discovery_period,
@@ -408,6 +432,7 @@ class RecorderNode(Node):
             self.get_logger().warning(f"not recording {topic}: {error}")
             self._unrecordable.add(topic)
             return
+        self._subscribed_ns[topic] = time.time_ns()
         self._subscriptions_by_topic[topic] = self.create_subscription(
             msg_type, topic, partial(self._on_message, topic), subscription_qos(publishers), raw=True
         )
@@ -436,6 +461,9 @@ class RecorderNode(Node):
         sub, taken = self._subscriptions_by_topic[topic], 0
         write, msg_type = self._bag.write, sub.msg_type
         handle = sub.handle
+        # The delivery lag of messages sent after the subscription (not the history a
+        # transient-local writer replays to a new reader): the idle-priority guard's measure.
+        since, worst_lag = self._subscribed_ns[topic], 0
         with handle:
             take = handle.take_message
             while taken < SUBSCRIPTION_DEPTH:
@@ -443,12 +471,17 @@ class RecorderNode(Node):
                 if message is None:
                     break
                 data, info = message
-                log_time = info.get("received_timestamp") or time.time_ns()
+                received = log_time = info.get("received_timestamp") or time.time_ns()
                 if log_time < self._last_log_time_ns:
                     log_time = self._last_log_time_ns
                 self._last_log_time_ns = log_time
-                write(topic, data, log_time_ns=log_time, publish_time_ns=info.get("source_timestamp") or log_time)
+                published = info.get("source_timestamp") or log_time
+                if published > since and received - published > worst_lag:
+                    worst_lag = received - published
+                write(topic, data, log_time_ns=log_time, publish_time_ns=published)
                 taken += 1
+        if worst_lag > self.worst_lag_ns:
+            self.worst_lag_ns = worst_lag
         return taken
 
     def _write(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
@@ -459,6 +492,8 @@ class RecorderNode(Node):
         log_time = max(received, self._last_log_time_ns)
         self._last_log_time_ns = log_time
         published = info.get("source_timestamp") or log_time
+        if published > self._subscribed_ns[topic]:
+            self.worst_lag_ns = max(self.worst_lag_ns, received - published)
         self._bag.write(topic, data, log_time_ns=log_time, publish_time_ns=published)
 
     def _flush(self) -> None:
@@ -506,6 +541,11 @@ def main(args: list[str] | None = None) -> None:
     recorder = RecorderNode()
     executor = SingleThreadedExecutor()
     executor.add_node(recorder)
+    priority = idle.IdlePriority()
+    if recorder.config.idle_priority:
+        why_not = priority.enter()
+        recorder.get_logger().info(f"recording at normal priority: {why_not}" if why_not else
+                                   "middleware threads under SCHED_IDLE (idle_priority)")
     try:
         # Poll rather than wake per message: every POLL_PERIOD_S take what is queued
         # (depth 1000 holds far more), and every STANDARD_TURN_PERIOD_S serve timers and
@@ -514,6 +554,11 @@ def main(args: list[str] | None = None) -> None:
         next_turn = 0.0
         while not stop.is_set():
             recorder.take_all()
+            if priority.active:
+                starving = priority.observe_lag(recorder.worst_lag_ns)
+                if starving:
+                    recorder.get_logger().warning(f"middleware threads back to normal priority: {starving}")
+            recorder.worst_lag_ns = 0
             now = time.monotonic()
             if now >= next_turn:
                 next_turn = now + STANDARD_TURN_PERIOD_S
@@ -522,11 +567,13 @@ def main(args: list[str] | None = None) -> None:
         # Should the close hang anyway, the threads' tracebacks go to stderr (the harness shows
         # a node's last output when it gives up on it).
         faulthandler.dump_traceback_later(CLOSE_TRACEBACK_AFTER_S, exit=False)
+        priority.leave()       # the close must not wait for idle CPU
         finish_parameter_requests(executor, recorder)
         drain(executor, recorder)
     except ExternalShutdownException:
         pass
     finally:
+        priority.leave()
         recorder.close()
         executor.shutdown()
         recorder.destroy_node()

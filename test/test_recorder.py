@@ -10,6 +10,7 @@ and localhost-only discovery.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -37,6 +38,7 @@ from std_msgs.msg import String
 from rpp_msgs_py.bag import BagWriter, qos_profile_to_dict, read_bag, recover
 from rpp_msgs_py.cdr import JointStateCodec, WrenchStampedCodec
 from rpp_msgs_py.dds import DomainLease, localhost_env
+from rpp_msgs_py.idle import can_leave_idle
 from rpp_msgs_py.recorder_node import RecorderNode, drain
 from rpp_msgs_py.topics import STREAM_QOS
 
@@ -281,6 +283,116 @@ def test_recorder_process_completes_the_file_when_stopped(
     contents = check_bag(output, specs, time_window_ns=(start_ns, time.time_ns()))
     assert_recorded_what_was_sent(contents, publishers.sent)
     assert f"/joint_states: {N_JOINT_STATES}" in log.read_text()
+
+
+@pytest.mark.parametrize("idle_priority", [True, False], ids=["idle_priority", "normal_priority"])
+def test_recorder_process_middleware_threads_under_sched_idle(
+    idle_priority: bool, domain: int, publishers: Publishers, tmp_path: Path
+) -> None:
+    """``idle_priority`` (the default): while it records, every thread of the recorder process
+    but its main one runs under SCHED_IDLE, where the process may undo it (else all stay
+    normal and it says why); false: none. Either way every joint state is recorded."""
+    output, log = tmp_path / "run.mcap", tmp_path / "recorder.log"
+    recorder = start_recorder(domain, output, log, f"idle_priority:={str(idle_priority).lower()}")
+    try:
+        publishers.wait_matched(recorder)
+        publishers.publish(range(N_JOINT_STATES))
+        publishers.wait_acked()
+        policies = {int(tid): os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{recorder.pid}/task")}
+        specs = publishers.specs()
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=10) == 0, log.read_text()
+    finally:
+        if recorder.poll() is None:
+            recorder.kill()
+            recorder.wait()
+    text = log.read_text()
+    assert policies.pop(recorder.pid) == os.SCHED_OTHER, "the main thread takes and writes: normal priority"
+    assert len(policies) >= 2, "the middleware's threads"
+    if idle_priority and can_leave_idle():
+        assert set(policies.values()) == {os.SCHED_IDLE}, text
+        assert "middleware threads under SCHED_IDLE" in text
+        assert "back to normal priority" not in text, "no message came late"
+    else:
+        assert os.SCHED_IDLE not in policies.values(), text
+        assert ("recording at normal priority" in text) == idle_priority
+    assert_recorded_what_was_sent(check_bag(output, specs), publishers.sent)
+
+
+def test_recorder_delivery_lag_leaves_out_what_was_sent_before_it_subscribed(
+    domain: int, publishers: Publishers, tmp_path: Path
+) -> None:
+    """The idle-priority guard's measure, ``worst_lag_ns``: the transient-local sample published
+    before the recorder existed is recorded but not counted as late (it is 0.5 s old); messages
+    sent after the subscription are, each with a lag below the time from its send to its take."""
+    time.sleep(0.5)             # the /robot_description sample is now at least 0.5 s old
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    recorder = RecorderNode(context=context, parameter_overrides=[
+        Parameter("output", value=str(tmp_path / "lag.mcap")),
+        Parameter("topics", value=list(TEST_TOPICS)), Parameter("record_parameters", value=False)])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder)
+
+    def recorded(topic: str, n: int) -> Callable[[], bool]:
+        return lambda: (executor.spin_once(timeout_sec=0.01), recorder.message_counts().get(topic, 0) >= n)[1]
+
+    try:
+        assert wait_until(recorded("/robot_description", 1), 10.0)
+        assert recorder.worst_lag_ns == 0, "the replayed history is not late"
+        publishers.wait_matched()
+        sent_from = time.time_ns()
+        publishers.publish(range(100))
+        assert wait_until(recorded("/joint_states", 100), 10.0)
+        taken_by = time.time_ns()
+        assert 0 < recorder.worst_lag_ns < taken_by - sent_from
+    finally:
+        executor.shutdown()
+        recorder.destroy_node()
+        context.try_shutdown()
+
+
+def test_idle_priority_leaves_when_messages_come_late() -> None:
+    """rpp_msgs_py.idle in a process of its own: enter() puts the other threads under SCHED_IDLE
+    (threads they start inherit it), a lag at the limit keeps them there, one above it brings
+    every one back under SCHED_OTHER, once."""
+    script = """
+import json, os, threading
+from rpp_msgs_py.idle import IdlePriority, can_leave_idle
+go, done, ids = threading.Event(), threading.Event(), {}
+def grandchild():
+    ids["grandchild"] = threading.get_native_id(); done.wait()
+def child():
+    ids["child"] = threading.get_native_id(); go.wait()
+    threading.Thread(target=grandchild).start(); done.wait()
+threading.Thread(target=child).start()
+while "child" not in ids: pass
+priority = IdlePriority(lag_limit_s=0.1)
+why_not = priority.enter()
+go.set()
+while "grandchild" not in ids: pass
+policy = lambda: {name: os.sched_getscheduler(tid) for name, tid in ids.items()}
+out = {"can": can_leave_idle(), "why_not": why_not, "entered": policy(), "main": os.sched_getscheduler(0),
+       "at_limit": priority.observe_lag(100_000_000), "kept": policy()}
+out["above"] = priority.observe_lag(250_000_000)
+out["left"], out["again"], out["active"] = policy(), priority.observe_lag(10**9), priority.active
+done.set()
+print(json.dumps(out))
+"""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    result = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=30)
+    assert result.returncode == 0, result.stderr
+    out = json.loads(result.stdout)
+    idle, other = os.SCHED_IDLE, os.SCHED_OTHER
+    if not out["can"]:
+        assert "CAP_SYS_NICE" in out["why_not"] and set(out["entered"].values()) == {other}
+        return
+    assert out["why_not"] == "" and out["main"] == other
+    assert out["entered"] == {"child": idle, "grandchild": idle} == out["kept"]
+    assert out["at_limit"] == ""
+    assert out["above"] == "a message arrived 0.25 s after it was sent (limit 0.1 s)"
+    assert out["left"] == {"child": other, "grandchild": other}
+    assert out["again"] == "" and out["active"] is False
 
 
 def test_sigkill_leaves_a_prefix_that_recover_completes(domain: int, publishers: Publishers, tmp_path: Path) -> None:
