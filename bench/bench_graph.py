@@ -727,6 +727,10 @@ def _best(runs: list[dict[str, Any]], key: str = "sim_rate") -> float:
     return max(r[key] for r in runs)
 
 
+def _median(runs: list[dict[str, Any]], key: str = "sim_rate") -> float:
+    return float(np.median([r[key] for r in runs]))
+
+
 def _listing(runs: list[dict[str, Any]], key: str = "sim_rate") -> str:
     return ", ".join(f"{r[key]:.0f}" for r in runs)
 
@@ -741,9 +745,10 @@ def print_recorder_share(with_recorder: list[dict[str, Any]], without: list[dict
     print(f"(b) by the simulator's own real_time_factor: with recorder {rec:.0f} steps/s ({_listing(with_recorder)}), "
           f"rpp_sim + rpp_controller only {bare:.0f} steps/s ({_listing(without)}); best of {len(without)} each")
     print(f"    recorder share 1 - with/without = {share * 100:.1f} %   (goal <= {GOAL_RECORDER_SHARE * 100:.0f} %: "
-          f"{verdict} the goal)")
+          f"{verdict} the goal); by the medians {(1.0 - _median(with_recorder) / _median(without)) * 100:.1f} %")
     print(f"    with the recorder's idle_priority false: {normal:.0f} steps/s ({_listing(normal_priority)}), "
-          f"share {(1.0 - normal / bare) * 100:.1f} %")
+          f"share {(1.0 - normal / bare) * 100:.1f} %, by the medians "
+          f"{(1.0 - _median(normal_priority) / _median(without)) * 100:.1f} %")
 
 
 def print_loaded(unloaded: list[dict[str, Any]], loaded: dict[str, list[dict[str, Any]]]) -> None:
