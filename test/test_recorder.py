@@ -291,7 +291,8 @@ def test_recorder_process_middleware_threads_under_sched_idle(
 ) -> None:
     """``idle_priority`` (the default): while it records, every thread of the recorder process
     but its main one runs under SCHED_IDLE, where the process may undo it (else all stay
-    normal and it says why); false: none. Either way every joint state is recorded."""
+    normal and it says why; on a machine so loaded that a message came 0.1 s late, all went
+    back together); false: none. Either way every joint state is recorded."""
     output, log = tmp_path / "run.mcap", tmp_path / "recorder.log"
     recorder = start_recorder(domain, output, log, f"idle_priority:={str(idle_priority).lower()}")
     try:
@@ -310,9 +311,11 @@ def test_recorder_process_middleware_threads_under_sched_idle(
     assert policies.pop(recorder.pid) == os.SCHED_OTHER, "the main thread takes and writes: normal priority"
     assert len(policies) >= 2, "the middleware's threads"
     if idle_priority and can_leave_idle():
-        assert set(policies.values()) == {os.SCHED_IDLE}, text
         assert "middleware threads under SCHED_IDLE" in text
-        assert "back to normal priority" not in text, "no message came late"
+        if "back to normal priority: a message arrived" in text:     # a loaded machine: the guard fired
+            assert set(policies.values()) in ({os.SCHED_IDLE}, {os.SCHED_OTHER}), text
+        else:
+            assert set(policies.values()) == {os.SCHED_IDLE}, text
     else:
         assert os.SCHED_IDLE not in policies.values(), text
         assert ("recording at normal priority" in text) == idle_priority
