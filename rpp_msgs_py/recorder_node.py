@@ -554,10 +554,9 @@ def main(args: list[str] | None = None) -> None:
         next_turn = 0.0
         while not stop.is_set():
             recorder.take_all()
-            if priority.active:
-                starving = priority.observe_lag(recorder.worst_lag_ns)
-                if starving:
-                    recorder.get_logger().warning(f"middleware threads back to normal priority: {starving}")
+            starving = priority.observe_lag(recorder.worst_lag_ns)
+            if starving:
+                recorder.get_logger().warning(f"middleware threads back to normal priority: {starving}")
             recorder.worst_lag_ns = 0
             now = time.monotonic()
             if now >= next_turn:
