@@ -150,7 +150,9 @@ def test_the_outer_loops_nominal_reference_topic_is_followed(rpp_harness):
     """rpp_admittance with reference.type topic: before any nominal x_d it holds the home pose
     (with a warning); then x_d = A, later B, streamed on /rpp/admittance/reference_command. Out
     of contact (h_e = 0, z = 0) the compliant frame is the nominal bit for bit: every frame is
-    home, then A, then B, in that order, and the end effector comes to B."""
+    home, then A, then B, in that order, and the end effector comes to B. (B goes out 0.4 s of
+    sim time after A is seen to: the harness's spinning can overshoot a sim time asked for by
+    half a second in-process.)"""
     from rcl_interfaces.msg import Log
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
@@ -158,23 +160,25 @@ def test_the_outer_loops_nominal_reference_topic_is_followed(rpp_harness):
 
     home, a, b = MODEL.ee_position(np.zeros(3)), np.array([0.56, 0.0, 0.42]), np.array([0.58, 0.02, 0.40])
     scenario = Scenario.load(SOFT).with_overrides(["rpp_admittance.reference.type=topic"])
-    with rpp_harness.start(scenario, duration=1.5) as live:
+    with rpp_harness.start(scenario, duration=2.0) as live:
         pub = live.probe.create_publisher(MultiDOFJointTrajectory, topics.ADMITTANCE_REFERENCE_COMMAND,
                                           topics.STREAM_QOS)
         live.spin_until(lambda: pub.get_subscription_count() >= 2)        # rpp_admittance and the recorder
-        for t, x_d in ((0.2, a), (0.6, b)):
-            live.spin_until_sim_time(t)
-            pub.publish(convert.cartesian_reference(t, x_d, np.zeros(3), np.zeros(3)))
+        live.spin_until_sim_time(0.2)
+        sent_a = live.sim_time
+        pub.publish(convert.cartesian_reference(sent_a, a, np.zeros(3), np.zeros(3)))
+        live.spin_until_sim_time(sent_a + 0.4)
+        pub.publish(convert.cartesian_reference(live.sim_time, b, np.zeros(3), np.zeros(3)))
         result = live.finish()
     frames = result.signals["cartesian_reference"]
-    assert len(frames["t"]) == 1501 and not result.signals["contact_wrench"]["force"].any()     # never in contact
+    assert len(frames["t"]) == 2001 and not result.signals["contact_wrench"]["force"].any()     # never in contact
     which = np.full(len(frames["t"]), -1)
     for i, x in enumerate((home, a, b)):
         which[np.all(frames["x"] == x, axis=1)] = i
     assert np.all(which >= 0), frames["x"][which < 0][:3]                 # every frame is a nominal, exactly
     assert np.all(np.diff(which) >= 0) and set(which) == {0, 1, 2}        # home, then A, then B
     first_a, first_b = frames["t"][np.argmax(which == 1)], frames["t"][np.argmax(which == 2)]
-    assert 0.2 <= first_a < first_b and first_b >= 0.6
+    assert 0.2 <= sent_a <= first_a < first_b and first_b >= sent_a + 0.4
     assert not frames["xdot"].any() and not frames["xddot"].any()
     assert np.abs(MODEL.ee_position(result.q[-1]) - b).max() < 1e-3
     nominal = [m for _, m in read_bag(result.bag, [topics.ADMITTANCE_REFERENCE_COMMAND])[
