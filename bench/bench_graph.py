@@ -26,8 +26,8 @@ and b/a against the goal b/a >= 0.6. Next to (b):
 - (b) without the recorder (rpp_sim + rpp_controller only), and the recorder's share of
   the loop, 1 - (b) / that, against the goal <= 10 %, both from the simulator's own
   ``real_time_factor`` (its final status: steps over its stepping wall time), the one
-  measure both runs have; and (b) with the recorder's ``idle_priority`` false (its middleware
-  threads at normal priority, as before :mod:`rpp_msgs_py.idle`);
+  measure both runs have; and (b) with the recorder's ``idle_priority`` true (its middleware
+  threads under SCHED_IDLE, :mod:`rpp_msgs_py.idle`);
 - (b) under load: the same run with :data:`COMPETITORS` CPU-bound processes
   (``python -c 'while True: pass'``, started before the run and killed after it) competing
   for the CPUs, with the nodes' default ``busy_wait`` and with ``busy_wait = 0``, and the
@@ -681,13 +681,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bench_graph: {platform.node()}, {os.cpu_count()} CPUs (load average {load:.2f} at start), "
           f"Python {platform.python_version()}, RMW {os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')}, "
           f"pinocchio {pinocchio.__version__}; scenario {SCENARIO}, {args.steps} steps / round trips")
-    runs, lockstep_runs, bare_runs, normal_runs = [], [], [], []
+    runs, lockstep_runs, bare_runs, idle_runs = [], [], [], []
     loaded_runs: dict[str, list[dict[str, Any]]] = {label: [] for label, _ in LOADED_VARIANTS}
     for _ in range(REPEATS):   # alternating: all see the same spells of machine noise
         runs.append(ping_pong(args.steps))
         lockstep_runs.append(lockstep_rate(args.steps))
         bare_runs.append(lockstep_rate_without_recorder(args.steps))
-        normal_runs.append(lockstep_rate(args.steps, recorder_parameters={"idle_priority": False}))
+        idle_runs.append(lockstep_rate(args.steps, recorder_parameters={"idle_priority": True}))
         if not args.no_load:
             for label, overrides in LOADED_VARIANTS:
                 loaded_runs[label].append(lockstep_rate(args.steps, overrides, competitors=COMPETITORS, strict=False))
@@ -712,7 +712,7 @@ def main(argv: list[str] | None = None) -> int:
     verdict = "meets" if ratio >= GOAL_RATIO else "BELOW"
     print(f"b/a = {ratio:.3f}   (goal b/a >= {GOAL_RATIO}: {verdict} the goal);  c/b = {c / b['publish_rate']:.1f}")
     without = max(r["sim_rate"] for r in bare_runs)
-    print_recorder_share(lockstep_runs, bare_runs, normal_runs)
+    print_recorder_share(lockstep_runs, bare_runs, idle_runs)
     if not args.no_load:
         print_loaded(lockstep_runs, loaded_runs)
 
@@ -736,19 +736,19 @@ def _listing(runs: list[dict[str, Any]], key: str = "sim_rate") -> str:
 
 
 def print_recorder_share(with_recorder: list[dict[str, Any]], without: list[dict[str, float]],
-                         normal_priority: list[dict[str, Any]]) -> None:
+                         idle_priority: list[dict[str, Any]]) -> None:
     """(b) with and without the recorder, by the simulator's own rate, and the recorder's share;
-    next to it the recorder with ``idle_priority`` false (its middleware threads at normal priority)."""
-    rec, bare, normal = _best(with_recorder), _best(without), _best(normal_priority)
+    next to it the recorder with ``idle_priority`` true (its middleware threads under SCHED_IDLE)."""
+    rec, bare, idle = _best(with_recorder), _best(without), _best(idle_priority)
     share = 1.0 - rec / bare
     verdict = "meets" if share <= GOAL_RECORDER_SHARE else "ABOVE"
     print(f"(b) by the simulator's own real_time_factor: with recorder {rec:.0f} steps/s ({_listing(with_recorder)}), "
           f"rpp_sim + rpp_controller only {bare:.0f} steps/s ({_listing(without)}); best of {len(without)} each")
     print(f"    recorder share 1 - with/without = {share * 100:.1f} %   (goal <= {GOAL_RECORDER_SHARE * 100:.0f} %: "
           f"{verdict} the goal); by the medians {(1.0 - _median(with_recorder) / _median(without)) * 100:.1f} %")
-    print(f"    with the recorder's idle_priority false: {normal:.0f} steps/s ({_listing(normal_priority)}), "
-          f"share {(1.0 - normal / bare) * 100:.1f} %, by the medians "
-          f"{(1.0 - _median(normal_priority) / _median(without)) * 100:.1f} %")
+    print(f"    with the recorder's idle_priority true: {idle:.0f} steps/s ({_listing(idle_priority)}), "
+          f"share {(1.0 - idle / bare) * 100:.1f} %, by the medians "
+          f"{(1.0 - _median(idle_priority) / _median(without)) * 100:.1f} %")
 
 
 def print_loaded(unloaded: list[dict[str, Any]], loaded: dict[str, list[dict[str, Any]]]) -> None:

@@ -19,8 +19,9 @@ answers taken by timers on the executor, never waiting in a callback, so the str
 keep being recorded; a node that does not answer within ``PARAMETER_TIMEOUT_S`` is
 logged and left out. Live changes are recorded on /parameter_events.
 
-Its middleware threads, which wake for every sample, run under SCHED_IDLE (``idle_priority``,
-:mod:`rpp_msgs_py.idle`) so that they use only CPU time the loop leaves free; its main thread,
+With ``idle_priority`` (opt-in) its middleware threads, which wake for every sample, run under
+SCHED_IDLE (:mod:`rpp_msgs_py.idle`) so that they use only CPU time the loop leaves free (the
+receive times, the bags' log_time, then come later by what they waited); its main thread,
 which takes and writes what they queued every ``POLL_PERIOD_S``, stays at normal priority and
 watches how late messages arrive: too late, and the middleware threads go back to normal.
 """
@@ -109,7 +110,7 @@ class RecorderConfig:
     flush_period: float = 1.0
     run_metadata: str = ""
     record_parameters: bool = True
-    idle_priority: bool = True
+    idle_priority: bool = False
 
     def __post_init__(self) -> None:
         if not self.output:
@@ -259,11 +260,12 @@ class RecorderNode(Node):
         ).value
         idle_priority = self.declare_parameter(
             "idle_priority",
-            True,
+            False,
             _read_only(
                 "the recorder process's middleware threads under SCHED_IDLE (rpp_msgs_py.idle): they take only "
                 "CPU time the other processes leave, back to normal priority when a message arrives "
-                f"{idle.LAG_LIMIT_S:g} s late; where that cannot be undone (no CAP_SYS_NICE), normal priority",
+                f"{idle.LAG_LIMIT_S:g} s late; where that cannot be undone (no CAP_SYS_NICE), normal priority. "
+                "Receive times (log_time) then include the wait for a free core",
                 ParameterType.PARAMETER_BOOL,
             ),
         ).value

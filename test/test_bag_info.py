@@ -131,7 +131,7 @@ def test_run_bag_carries_the_scenario_and_every_nodes_parameters(exp1_bag: Path)
     times = run["parameter_times"]["/rpp_controller"]
     assert 0 < times["requested_ns"] <= times["received_ns"]
     assert run["parameters"]["/rpp_recorder"]["output"] == str(exp1_bag)
-    assert run["parameters"]["/rpp_recorder"]["idle_priority"] is True, "the default"
+    assert run["parameters"]["/rpp_recorder"]["idle_priority"] is False, "the default"
 
     check_bag(exp1_bag, expected_topics(exp1_bag))   # items 1-25 still hold, metadata index item by item
 
@@ -144,9 +144,9 @@ def test_harness_passes_recorder_parameters_and_keeps_its_own(tmp_path: Path) ->
             harness.start(Scenario.load("exp1_joint_pd_step"), recorder_parameters={"topics": [], "output": "x"})
         assert not list(tmp_path.glob("*.mcap")), "nothing written"
         result = harness.run(Scenario.load("exp1_joint_pd_step"), duration=0.05,
-                             recorder_parameters={"idle_priority": False, "chunk_size": 65536})
+                             recorder_parameters={"idle_priority": True, "chunk_size": 65536})
     recorder = read_run_metadata(result.bag)["parameters"]["/rpp_recorder"]
-    assert recorder["idle_priority"] is False and recorder["chunk_size"] == 65536
+    assert recorder["idle_priority"] is True and recorder["chunk_size"] == 65536
     assert result.steps == 50
 
 

@@ -289,7 +289,7 @@ def test_recorder_process_completes_the_file_when_stopped(
 def test_recorder_process_middleware_threads_under_sched_idle(
     idle_priority: bool, domain: int, publishers: Publishers, tmp_path: Path
 ) -> None:
-    """``idle_priority`` (the default): while it records, every thread of the recorder process
+    """``idle_priority`` (opt-in): while it records, every thread of the recorder process
     but its main one runs under SCHED_IDLE, where the process may undo it (else all stay
     normal and it says why; on a machine so loaded that a message came 0.1 s late, all went
     back together); false: none. Either way every joint state is recorded."""
