@@ -117,7 +117,8 @@ def parameter_specs() -> list[ParamSpec]:
                   f"steps, from its latched {topics.SIM_STATUS} (real time when it reports real-time figures, "
                   "lockstep until a status says otherwise)", read_only=True, choices=SYNC_MODES),
         float_spec("reference.topic_timeout", 2.0, "type topic: wall seconds after which a missing synchronised "
-                   "reference is an error, or a quiet free-running topic a warning", minimum=1e-3, maximum=3600.0),
+                   "reference is an error, or a quiet free-running topic a warning (a stall of this node itself counts "
+                   f"as at most {2 * WATCHDOG_PERIOD_S:g} s of quiet)", minimum=1e-3, maximum=3600.0),
     ]
     for law in LAWS.values():
         for g in law.gains:
@@ -207,11 +208,12 @@ class ControllerNode(Node):
         self._answered_stamp = -1
         self._last_stamp = -1
         # reference.type topic: the reference in force (until the first one: hold), the
-        # references of a synchronised topic by stamp, and when the last one arrived (wall).
+        # references of a synchronised topic by stamp, and for how long it has been quiet.
         self._topic_reference: Reference | None = None
         self._topic_references: dict[int, Reference] = {}
-        self._topic_reference_wall: float | None = None   # None: none has come yet
+        self._topic_reference_quiet: float | None = None   # None: none has come yet
         self._topic_reference_stale = False
+        self._watchdog_wall = time.monotonic()
         self._sim_realtime = False                        # reference.topic_sync auto: what the simulator said
         self.commands_sent = 0
         self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
@@ -275,6 +277,9 @@ class ControllerNode(Node):
         (also a synchronised one in real time) that has gone quiet is held, with a warning."""
         now, pending = time.monotonic(), self._pending
         timeout = self.params.values["reference.topic_timeout"]
+        # A turn that comes late means this node was starved (its references may be waiting in the
+        # queue): count at most two periods of it as the topic's quiet time.
+        turn, self._watchdog_wall = min(now - self._watchdog_wall, 2 * WATCHDOG_PERIOD_S), now
         # Until the new subscription has delivered a first wrench (matching takes a moment, and
         # then brings the writer's history), waiting is better than answering with no h_e at all.
         wait = WRENCH_WAIT_S if self._last_h_e is not None else WRENCH_MATCH_WAIT_S
@@ -292,8 +297,9 @@ class ControllerNode(Node):
                 f"within {timeout:g} s (reference.topic_rate = {self.params.values['reference.topic_rate']:g} Hz): "
                 "is the node that publishes it (e.g. the admittance outer loop rpp_admittance) running?")
         free_running = self.params.config.reference is None and not self._synchronised()
-        if free_running and self._topic_reference_wall is not None and not self._topic_reference_stale \
-                and now - self._topic_reference_wall > timeout:
+        if self._topic_reference_quiet is not None:
+            self._topic_reference_quiet += turn
+        if free_running and not self._topic_reference_stale and (self._topic_reference_quiet or 0.0) > timeout:
             self._topic_reference_stale = True
             if self._topic_reference is not None:
                 self._topic_reference = _at_rest(self._topic_reference)
@@ -376,7 +382,7 @@ class ControllerNode(Node):
     def _take_reference(self, stamp: int, ref: Reference) -> None:
         """A reference from a topic: in force at once (free-running, real time), or kept by its
         stamp for the state it answers (:meth:`_synchronised`: lockstep with an outer loop)."""
-        self._topic_reference_wall, self._topic_reference_stale = time.monotonic(), False
+        self._topic_reference_quiet, self._topic_reference_stale = 0.0, False
         if not self._synchronised():
             self._topic_reference = ref
             return
