@@ -9,7 +9,9 @@ prints the wall time and the peak memory of a child process doing only the read:
 - ``new``: :func:`rpp_control.harness.load_signals`, every signal;
 - ``joint_states``: ``load_signals(bag, ["joint_states"])`` (what ``result.q`` reads);
 - ``summary``: :meth:`RunResult.summary` on a result whose signals are read lazily (what
-  ``rpp run`` prints at the end of a run).
+  ``rpp run`` prints at the end of a run);
+- ``plot``: :func:`rpp_control.plots.load_run`, what ``rpp plot`` and ``rpp figures`` read
+  (every signal, the run's parameters and the first message of the law's topics).
 
 Memory is the child's peak resident set (``ru_maxrss``), in total and above what the
 imports alone took; the arrays' own size is shown next to it. Time is the best of
@@ -48,7 +50,7 @@ sys.path.insert(0, str(ROOT))
 SCENARIO = "exp1_joint_pd_step"
 GOAL_TIME_S, GOAL_MB = 2.0, 150.0
 T0_NS = 1_700_000_000_000_000_000
-MODES = ("old", "new", "joint_states", "summary")
+MODES = ("old", "new", "joint_states", "summary", "plot")
 
 
 # --- the old path, the baseline ------------------------------------------------------------------
@@ -75,6 +77,7 @@ def child(mode: str, bag: Path) -> dict[str, Any]:
     import numpy as np  # noqa: F401
 
     from rpp_control.harness import RunResult, RunSignals, load_signals
+    from rpp_control.plots import load_run
     from rpp_control.scenario import Scenario
     from rpp_msgs_py.bag import RawBagReader, read_bag  # noqa: F401
 
@@ -89,6 +92,8 @@ def child(mode: str, bag: Path) -> dict[str, Any]:
         signals = load_signals(bag)
     elif mode == "joint_states":
         signals = load_signals(bag, ["joint_states"])
+    elif mode == "plot":
+        signals = dict(load_run(bag, scenario).signals)
     elif mode == "summary":
         result = RunResult(scenario, bag, {"status": "done", "steps": steps}, 1.0)
         result.summary()
@@ -292,7 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     goal = results.get("120 s")
     if goal:
         print("\n120 s run against the goal (<= 2 s, <= 150 MB):")
-        for mode in ("old", "new", "summary"):
+        for mode in ("old", "new", "summary", "plot"):
             if mode in goal:
                 f = goal[mode]
                 verdict = "meets" if f["time_s"] <= GOAL_TIME_S and f["peak_mb"] <= GOAL_MB else "misses"

@@ -151,7 +151,8 @@ JOINT_SIGNALS = {topics.JOINT_STATES: "joint_states", topics.EFFORT_COMMAND: "ef
 
 #: Every signal key of :attr:`RunResult.signals` and the topic it is read from.
 SIGNAL_TOPICS = {**{key: topic for topic, key in JOINT_SIGNALS.items()},
-                 "cartesian_reference": topics.CARTESIAN_REFERENCE_COMMAND, "contact_wrench": topics.CONTACT_WRENCH}
+                 "cartesian_reference": topics.CARTESIAN_REFERENCE_COMMAND, "contact_wrench": topics.CONTACT_WRENCH,
+                 "ee_pose": topics.EE_POSE}
 #: Columns of the N x k arrays of a signal with no message (N = 0): the arm's three joints or axes.
 EMPTY_COLUMNS = 3
 
@@ -313,6 +314,18 @@ class _WrenchRows(_Rows):
         self._column("force", 3)[row] = (f.x, f.y, f.z)
 
 
+class _PoseRows(_Rows):
+    """A pose topic (the end effector's): t and position."""
+
+    fields = ("position",)
+    layout_of = staticmethod(cdr.pose_stamped_layout)
+    message_type = "geometry_msgs/msg/PoseStamped"
+
+    def _store_object(self, row: int, msg: Any) -> None:
+        p = msg.pose.position
+        self._column("position", 3)[row] = (p.x, p.y, p.z)
+
+
 class _CartesianRows(_Rows):
     """Cartesian references as published, each in its own frame: t, frame_id, x, xdot,
     xddot (:func:`~rpp_msgs_py.convert.cartesian_arrays`: absent velocity or acceleration
@@ -365,14 +378,16 @@ class _CartesianRows(_Rows):
 
 
 _ROWS: dict[str, type[_Rows]] = {**dict.fromkeys(JOINT_SIGNALS.values(), _JointRows),
-                                 "cartesian_reference": _CartesianRows, "contact_wrench": _WrenchRows}
+                                 "cartesian_reference": _CartesianRows, "contact_wrench": _WrenchRows,
+                                 "ee_pose": _PoseRows}
 
 
 def load_signals(bag: Path, keys: Iterable[str] | None = None) -> dict[str, dict[str, np.ndarray]]:
     """The numeric topics of a run's bag as arrays, for the signal ``keys`` asked for (all
     of :data:`SIGNAL_TOPICS` by default): for the JointState topics t (sim time of the
     header stamp), position, velocity, effort (N x k); for the contact wrench t and force
-    (N x 3); for the Cartesian references t, frame_id, x, xdot, xddot (N x 3). A signal with
+    (N x 3); for the Cartesian references t, frame_id, x, xdot, xddot (N x 3); for the end
+    effector's pose t and position (N x 3). A signal with
     no message has N = 0 (and k = :data:`EMPTY_COLUMNS`).
 
     Only the requested topics are read, chunk by chunk, straight from the CDR bytes into

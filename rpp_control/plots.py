@@ -246,7 +246,7 @@ def load_run(bag: str | Path, scenario: Any = None, *,
     that is truncated or whose bytes do not read back (a chunk failing its CRC) raises
     :class:`~rpp_msgs_py.bag.BagError`, one line with the recovery command."""
     from rpp_msgs_py import topics
-    from rpp_msgs_py.bag import BagError, read_bag
+    from rpp_msgs_py.bag import BagError, first_messages, read_bag
 
     from .harness import RunError, load_signals
     from .scenario import Scenario
@@ -261,12 +261,11 @@ def load_run(bag: str | Path, scenario: Any = None, *,
             if isinstance(error.__cause__, BagError):
                 raise error.__cause__ from None
             raise
-    side = read_bag(bag, topics=[topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE, topics.EE_POSE,
-                                 topics.PARAMETER_EVENTS, topics.ROBOT_DESCRIPTION])
+    side = read_bag(bag, topics=[topics.PARAMETER_EVENTS, topics.ROBOT_DESCRIPTION])   # a few messages
+    first = first_messages(bag, [topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE])
 
     def names(topic: str) -> tuple[str, ...]:
-        rows = side.get(topic, [])
-        return tuple(rows[0][1].name) if rows else ()
+        return tuple(first[topic].name) if topic in first else ()
 
     meta = _run_metadata(bag)
     sources: list[str] = []
@@ -312,10 +311,9 @@ def load_run(bag: str | Path, scenario: Any = None, *,
                        else (("q",) if n_joints == 1 else ("theta1", "d2", "d3")[:n_joints]))
     joint_types = {j: types.get(j) or _JOINT_TYPES.get(j, "revolute") for j in joint_names}
 
-    poses = side.get(topics.EE_POSE, [])
-    if len(poses) >= 2:
-        x_t = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for _, m in poses])
-        x = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z] for _, m in poses])
+    poses = signals["ee_pose"] if "ee_pose" in signals else {"t": np.zeros(0)}
+    if len(poses["t"]) >= 2:
+        x_t, x = poses["t"], poses["position"]
     elif n_joints == 3 and len(signals["joint_states"]["t"]):
         from rpp_sim.model import RppModel, load_model
 

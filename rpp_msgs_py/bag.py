@@ -778,6 +778,28 @@ def read_bag(path: str | Path, topics: Sequence[str] | None = None) -> dict[str,
     return result
 
 
+def first_messages(path: str | Path, topics: Sequence[str]) -> dict[str, Any]:
+    """The first message (in log time) of each of ``topics`` that has one, deserialized as
+    :func:`read_bag` does; the reading stops once every one is found, so it costs a few
+    chunks, not the bag (e.g. a JointState topic's names)."""
+    from rclpy.serialization import deserialize_message
+
+    with open(path, "rb") as stream:
+        summary = open_summary(stream, path)
+        stats = summary.statistics     # without statistics, every channel may have messages
+        wanted = {c.topic for c in summary.channels.values()
+                  if c.topic in topics and (stats is None or stats.channel_message_counts.get(c.id, 0))}
+        classes = {schema.id: message_class(schema.name) for schema in summary.schemas.values()}
+        result: dict[str, Any] = {}
+        if wanted:
+            for schema, channel, message in iter_bag_messages(stream, path, topics=sorted(wanted)):
+                if channel.topic not in result:
+                    result[channel.topic] = deserialize_message(message.data, classes[schema.id])
+                    if len(result) == len(wanted):
+                        break
+    return result
+
+
 # Footer record: opcode, record length, summary start, summary offset start, summary CRC.
 _FOOTER = struct.Struct("<BQQQI")
 # The bytes of the footer the summary CRC covers: all but the CRC itself.

@@ -46,7 +46,7 @@ from .bag import (
     ROSBAG2_METADATA,
     BagError,
     ParameterChange,
-    iter_bag_messages,
+    RawBagReader,
     open_summary,
     read_metadata,
     read_parameter_changes,
@@ -249,10 +249,11 @@ def info(path: str | Path, *, verbose: bool = False, sort: str = "name") -> str:
     path = resolve_bag(path)
     with open(path, "rb") as stream:
         summary = open_summary(stream, path, check_chunks=True)
-        sizes: dict[int, int] = {}
-        if verbose:
-            for _, channel, message in iter_bag_messages(stream, path, log_time_order=False):
-                sizes[channel.id] = sizes.get(channel.id, 0) + len(message.data)
+    sizes: dict[str, int] = {}     # by topic: the messages' bytes, from the chunks' records (none decoded)
+    if verbose:
+        with RawBagReader(path) as reader:
+            for batch in reader.batches(sorted({c.topic for c in summary.channels.values()})):
+                sizes[batch.topic] = sizes.get(batch.topic, 0) + int(batch.sizes.sum())
     records = read_metadata(path)
     rosbag2 = yaml.safe_load(records.get(ROSBAG2_METADATA, {}).get("serialized_metadata", "")) or {}
     run = run_metadata_from_records(records)
@@ -270,7 +271,7 @@ def info(path: str | Path, *, verbose: bool = False, sort: str = "name") -> str:
 
     topic_lines, qos_lines = [], []
     for channel, type_name, count in topics:
-        size = f"Size Contribution: {format_file_size(sizes.get(channel.id, 0))} | " if verbose else ""
+        size = f"Size Contribution: {format_file_size(sizes.get(channel.topic, 0))} | " if verbose else ""
         topic_lines.append(f"Topic: {channel.topic} | Type: {type_name} | Count: {count} | {size}"
                            f"Serialization Format: {channel.message_encoding}")
         try:

@@ -323,6 +323,17 @@ def wrench_stamped_layout(data: bytes) -> CdrLayout:
     return walk.layout({"force": force, "torque": torque}, frame_id)
 
 
+def pose_stamped_layout(data: bytes) -> CdrLayout:
+    """The :class:`CdrLayout` of a geometry_msgs/PoseStamped: fields position, orientation
+    (x, y, z, w)."""
+    walk = _Walker(data, "PoseStamped")
+    walk.stamp()
+    frame_id = walk.string()
+    position = walk.doubles(3)
+    orientation = walk.doubles(4)
+    return walk.layout({"position": position, "orientation": orientation}, frame_id)
+
+
 def cartesian_reference_layout(data: bytes) -> CdrLayout:
     """The :class:`CdrLayout` of a trajectory_msgs/MultiDOFJointTrajectory read as a
     Cartesian reference (:func:`rpp_msgs_py.convert.cartesian_arrays`): fields x (the

@@ -41,6 +41,7 @@ from rpp_control.plots import plot_main
 from rpp_control.regression import check_main
 from rpp_control.scenario import Scenario
 from rpp_msgs_py.bag import BagWriter, read_run_metadata, recover
+from rpp_msgs_py.bag_info import format_file_size
 from rpp_msgs_py.bag_info import main as info_main
 from rpp_msgs_py.bag_info import recover_main
 from rpp_msgs_py.dds import DomainLease
@@ -228,7 +229,14 @@ def test_info_prints_what_ros2_bag_info_prints_plus_qos_scenario_and_controller(
 
     assert info_main([str(exp1_bag), "--verbose", "--sort", "count"]) == 0
     verbose = capsys.readouterr().out
-    assert "Size Contribution: " in verbose
+    sizes: dict[str, int] = {}          # each topic's bytes, by the mcap library's own reader
+    with open(exp1_bag, "rb") as stream:
+        for _, channel, message in make_reader(stream).iter_messages():
+            sizes[channel.topic] = sizes.get(channel.topic, 0) + len(message.data)
+    assert sizes["/joint_states"] > 10_000
+    for topic, size in sizes.items():
+        (line,) = [line for line in verbose.splitlines() if f"Topic: {topic} | Type:" in line]
+        assert f"| Size Contribution: {format_file_size(size)} |" in line, (line, size)
     first = [line for line in verbose.splitlines() if line.startswith("Topic information:")][0]
     fewest = min(expected_topics(exp1_bag), key=lambda t: (counts.get(t, 0), t))   # ascending, as rosbag2 does
     assert first[19:].startswith(f"Topic: {fewest} |")

@@ -28,7 +28,8 @@ from rpp_control.harness import (JOINT_SIGNALS, SIGNAL_TOPICS, Harness, RunError
                                  load_signals)
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import bag_info, convert, topics
-from rpp_msgs_py.bag import BagWriter, ParameterChange, RawBagReader, read_bag
+from rpp_msgs_py import bag as bag_module
+from rpp_msgs_py.bag import BagWriter, ParameterChange, RawBagReader, first_messages, read_bag
 from rpp_msgs_py.cdr import (JointStateCodec, WrenchStampedCodec, cartesian_reference_layout, decode_batch,
                              decode_wrench_stamped)
 
@@ -46,7 +47,8 @@ def _old_stamps(messages: list) -> np.ndarray:
 
 
 def _old_load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
-    """load_signals before issue 12, verbatim but for the error wrapping: read_bag, then arrays."""
+    """load_signals before issue 12, verbatim but for the error wrapping: read_bag, then arrays;
+    and the end effector's pose as plots.load_run read it then."""
     messages = read_bag(bag)
     out: dict[str, dict[str, np.ndarray]] = {}
     for topic, key in JOINT_SIGNALS.items():
@@ -68,6 +70,10 @@ def _old_load_signals(bag: Path) -> dict[str, dict[str, np.ndarray]]:
         "t": _old_stamps(wrenches),
         "force": np.array([[r.wrench.force.x, r.wrench.force.y, r.wrench.force.z] for r in wrenches]).reshape(-1, 3),
     }
+    poses = [m for _, m in messages.get(topics.EE_POSE, [])]
+    out["ee_pose"] = {"t": _old_stamps(poses),
+                      "position": np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                                            for m in poses]).reshape(-1, 3)}
     return out
 
 
@@ -104,8 +110,8 @@ def run_bags(tmp_path_factory) -> dict[str, RunResult]:
                  ("exp18_force_pi", 1.5))}
 
 
-@pytest.mark.parametrize("name,filled", [("exp13_compliance_soft_wall", 5), ("exp16a_admittance_soft_wall", 7),
-                                         ("exp18_force_pi", 6)])
+@pytest.mark.parametrize("name,filled", [("exp13_compliance_soft_wall", 6), ("exp16a_admittance_soft_wall", 8),
+                                         ("exp18_force_pi", 7)])
 def test_load_signals_equals_the_old_decode_everything_path(run_bags, name, filled):
     bag = run_bags[name].bag
     new, old = load_signals(bag), _old_load_signals(bag)
@@ -117,6 +123,22 @@ def test_load_signals_equals_the_old_decode_everything_path(run_bags, name, fill
     if name == "exp18_force_pi":
         assert len(new["controller_state"]["t"]) > 0                                 # the force law's integral
     assert np.abs(new["contact_wrench"]["force"]).max() > 0.01                       # in contact with the wall
+    assert len(new["ee_pose"]["t"]) == round(new["joint_states"]["t"][-1] * 100) + 1   # at 100 Hz of sim time
+
+
+def test_first_messages_reads_the_first_of_each_topic_and_stops(run_bags, monkeypatch):
+    bag = run_bags["exp18_force_pi"].bag
+    every = read_bag(bag, [topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE, topics.ADMITTANCE_STATE])
+    assert topics.ADMITTANCE_STATE not in every and len(every[topics.CONTROLLER_REFERENCE]) > 100
+    yielded = []
+    original = bag_module.iter_bag_messages
+    monkeypatch.setattr(bag_module, "iter_bag_messages", lambda *a, **k: (yielded.append(m) or m
+                                                                          for m in original(*a, **k)))
+    first = first_messages(bag, [topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE, topics.ADMITTANCE_STATE])
+    assert set(first) == {topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE}        # a topic not recorded: none
+    for topic, message in first.items():
+        assert message == every[topic][0][1]
+    assert len(yielded) <= 10          # the two topics go out together at 100 Hz: their first messages come first
 
 
 def test_a_run_result_reads_only_the_signals_used(run_bags, monkeypatch):

@@ -39,7 +39,7 @@ from rpp_msgs_py.bag import BagWriter, qos_profile_to_dict, read_bag, recover
 from rpp_msgs_py.cdr import JointStateCodec, WrenchStampedCodec
 from rpp_msgs_py.dds import DomainLease, localhost_env
 from rpp_msgs_py.idle import can_leave_idle
-from rpp_msgs_py.recorder_node import RecorderNode, drain
+from rpp_msgs_py.recorder_node import CLOSE_TRACEBACK_AFTER_S, RecorderNode, drain
 from rpp_msgs_py.topics import STREAM_QOS
 
 # The mcap.md checklist lives in test_bag.py; make it importable in any import mode.
@@ -154,6 +154,19 @@ def publishers(domain: int) -> Iterator[Publishers]:
     pubs = Publishers(domain)
     yield pubs
     pubs.close()
+
+
+#: How long a stopped recorder process gets to close: the close takes a second or two, but on a
+#: loaded machine once took over 10 s; past CLOSE_TRACEBACK_AFTER_S its log shows where it hangs.
+CLOSE_WAIT_S = CLOSE_TRACEBACK_AFTER_S + 10.0
+
+
+def wait_closed(recorder: subprocess.Popen[bytes], log: Path) -> int:
+    """The stopped recorder's exit code; a failure with its log if it is still running after CLOSE_WAIT_S."""
+    try:
+        return recorder.wait(timeout=CLOSE_WAIT_S)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the recorder did not close within {CLOSE_WAIT_S:g} s; its log:\n{log.read_text()}")
 
 
 def start_recorder(domain: int, output: Path, log: Path, *parameters: str) -> subprocess.Popen[bytes]:
@@ -275,7 +288,7 @@ def test_recorder_process_completes_the_file_when_stopped(
         publishers.wait_acked()
         recorder.send_signal(stop_signal)
         specs = publishers.specs()
-        assert recorder.wait(timeout=10) == 0, log.read_text()
+        assert wait_closed(recorder, log) == 0, log.read_text()
     finally:
         if recorder.poll() is None:
             recorder.kill()
@@ -302,7 +315,7 @@ def test_recorder_process_middleware_threads_under_sched_idle(
         policies = {int(tid): os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{recorder.pid}/task")}
         specs = publishers.specs()
         recorder.send_signal(signal.SIGINT)
-        assert recorder.wait(timeout=10) == 0, log.read_text()
+        assert wait_closed(recorder, log) == 0, log.read_text()
     finally:
         if recorder.poll() is None:
             recorder.kill()
