@@ -150,9 +150,9 @@ def test_the_outer_loops_nominal_reference_topic_is_followed(rpp_harness):
     """rpp_admittance with reference.type topic: before any nominal x_d it holds the home pose
     (with a warning); then x_d = A, later B, streamed on /rpp/admittance/reference_command. Out
     of contact (h_e = 0, z = 0) the compliant frame is the nominal bit for bit: every frame is
-    home, then A, then B, in that order, and the end effector comes to B. (B goes out 0.4 s of
-    sim time after A is seen to: the harness's spinning can overshoot a sim time asked for by
-    half a second in-process.)"""
+    home, then A, then B, in that order, and the end effector comes to B. (A goes out at the sim
+    time the publisher is matched by, up to 0.5 s: the run goes on during that discovery; B 0.4 s
+    of sim time after A.)"""
     from rcl_interfaces.msg import Log
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
