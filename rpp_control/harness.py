@@ -47,7 +47,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rpp_msgs_py import cdr, convert, topics
-from rpp_msgs_py.bag import RawBagReader, RawMessages
+from rpp_msgs_py.bag import LOST_METADATA, BagError, RawBagReader, RawMessages, read_metadata
 from rpp_msgs_py.dds import PARENT_VARIABLE, DomainLease, configure_middleware, localhost_env
 from rpp_msgs_py.executor import StreamExecutor
 from rpp_msgs_py.params import ParameterError, ParamSpec, did_you_mean
@@ -843,6 +843,13 @@ class LiveRun:
                 self.executor.spin_once(timeout_sec=0.01)
             recorder.take_all()   # e.g. the controller's last error, published after the last command
         self.close()
+        try:
+            lost = read_metadata(self.bag).get(LOST_METADATA, {})
+        except BagError:
+            lost = {}      # a bag that does not read says so when its signals are read (RunError)
+        for topic, count in lost.items():
+            self.warnings.append(f"rpp_recorder lost {count} messages of {topic} (published, never recorded): "
+                                 "the bag is incomplete")
         return RunResult(self.scenario, self.bag, dict(self.status), wall, _run_signals(self.bag),
                          list(self.warnings))
 

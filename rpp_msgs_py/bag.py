@@ -25,7 +25,9 @@ needs no rclpy; rclpy is imported lazily by :func:`read_bag` to deserialize.
     ``get_parameters`` service when the recorder discovered it. Keys starting with
     ``~`` (not a valid parameter name) are the recorder's own: ``~requested_ns`` and
     ``~received_ns``, the Unix-epoch wall times (the log-time base) of that request
-    and of its answer.
+    and of its answer;
+  - ``rpp.lost`` (only when the recorder lost messages): per topic, how many were
+    published but never recorded, as decimal text (written at the close).
 
   Live changes are in the bag's ``/parameter_events``.
 """
@@ -83,6 +85,7 @@ _CDR_HEADERS = (b"\x00\x01\x00\x00", b"\x00\x00\x00\x00")
 ROSBAG2_METADATA = "rosbag2"
 SCENARIO_METADATA = "rpp.scenario"
 PARAMETERS_METADATA_PREFIX = "rpp.parameters."
+LOST_METADATA = "rpp.lost"
 #: Prefix of the recorder's own keys in a parameters record (no parameter name has it).
 RESERVED_KEY_PREFIX = "~"
 

@@ -10,6 +10,7 @@ has:
   the publishers offered (the channel's ``offered_qos_profiles``), and how many
   publishers offered it: what ``rpp replay`` offers again;
 - ``Scenario:`` the run's scenario (the ``rpp.scenario`` metadata record);
+- ``Lost:`` per topic, the messages the recorder lost (the ``rpp.lost`` record; only then);
 - ``Nodes:`` every node whose parameters the recorder stored;
 - ``Controller:`` the law ``rpp_controller`` started with and its gains, then each
   switch and gain change recorded on /parameter_events, at its time from the bag start
@@ -43,6 +44,7 @@ from typing import Any, Sequence
 import yaml
 
 from .bag import (
+    LOST_METADATA,
     ROSBAG2_METADATA,
     BagError,
     ParameterChange,
@@ -308,6 +310,10 @@ def info(path: str | Path, *, verbose: bool = False, sort: str = "name") -> str:
         out += _rows("Scenario:", [f"{scenario.get('name', '?')}{duration}{described}"])
     else:
         out += _rows("Scenario:", ["(none recorded)"])
+    lost = records.get(LOST_METADATA)
+    if lost:
+        out += _rows("Lost:", [f"{topic}: {count} messages published but not recorded"
+                               for topic, count in sorted(lost.items())])
     nodes = [f"{node} ({len(values)} parameters)" for node, values in sorted(run["parameters"].items())]
     out += _rows("Nodes:", nodes or ["(no parameters recorded)"])
     changes = read_parameter_changes(path)

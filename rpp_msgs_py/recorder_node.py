@@ -53,6 +53,7 @@ from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from rpp_msgs_py.bag import (
     DEFAULT_CHUNK_SIZE,
+    LOST_METADATA,
     PARAMETERS_METADATA_PREFIX,
     SCENARIO_METADATA,
     BagWriter,
@@ -192,6 +193,9 @@ class RecorderNode(Node):
         #: The largest delivery lag [ns] (receive - source time) of a message taken since the
         #: last reset to 0 (messages a transient-local writer had sent before the subscription left out).
         self.worst_lag_ns = 0
+        # Per topic: the last publication sequence number taken, and the messages lost (skipped numbers).
+        self._last_sequence: dict[str, int] = {}
+        self._lost: dict[str, int] = {}
         self._unrecordable: set[str] = set()
         self._last_log_time_ns = 0
         self._fetches: dict[str, _ParameterFetch] = {}
@@ -381,6 +385,35 @@ class RecorderNode(Node):
         with self._lock:
             return self._bag.message_counts()
 
+    def lost_counts(self) -> dict[str, int]:
+        """Messages lost so far per topic that lost any: published but never recorded (see
+        :meth:`_count_lost`)."""
+        with self._lock:
+            return dict(self._lost)
+
+    def _count_lost(self, topic: str, sequences: list[Any]) -> None:
+        """Count the publication sequence numbers skipped between messages taken in a row: the
+        messages the subscription's queue (SUBSCRIPTION_DEPTH) dropped when the recorder fell
+        behind, or the publisher's history did. Only while the topic has one publisher (the
+        numbers are per publisher, and a message does not say whose it is); a number that
+        goes back (a new publisher) starts over. A warning, at most once a second."""
+        if not sequences or sequences[-1] is None:
+            return
+        last = self._last_sequence.get(topic)
+        lost = 0
+        if self._subscriptions_by_topic[topic].get_publisher_count() == 1:
+            for sequence in sequences:
+                if last is not None and sequence > last + 1:
+                    lost += sequence - last - 1
+                last = sequence
+        self._last_sequence[topic] = sequences[-1]
+        if lost:
+            self._lost[topic] = self._lost.get(topic, 0) + lost
+            self.get_logger().warning(
+                f"{topic}: {self._lost[topic]} messages lost so far (the publisher's sequence numbers skip them): "
+                f"the recorder fell behind its queue of {SUBSCRIPTION_DEPTH}, or the publisher's history "
+                "dropped them", throttle_duration_sec=1.0)
+
     def close(self) -> None:
         """Stop recording, complete the file and log the counts. Idempotent."""
         with self._lock:
@@ -390,10 +423,13 @@ class RecorderNode(Node):
             self._flush_timer.cancel()
             if self._node_timer is not None:
                 self._node_timer.cancel()
+            if self._lost:
+                self._bag.add_metadata(LOST_METADATA, {topic: str(n) for topic, n in self._lost.items()})
             self._bag.close()
             counts = self._bag.message_counts()
         listing = ", ".join(f"{topic}: {count}" for topic, count in counts.items())
-        self.get_logger().info(f"wrote {sum(counts.values())} messages to {self.config.output} ({listing})")
+        lost = "".join(f"; LOST {count} of {topic}" for topic, count in self._lost.items())
+        self.get_logger().info(f"wrote {sum(counts.values())} messages to {self.config.output} ({listing}){lost}")
 
     def destroy_node(self) -> None:
         self.close()
@@ -447,6 +483,7 @@ class RecorderNode(Node):
             if self._bag.closed:
                 return
             self._write(topic, data, info)
+            self._count_lost(topic, [info.get("publication_sequence_number")])
             self._take_queued(topic)
 
     def take_all(self) -> int:
@@ -466,6 +503,7 @@ class RecorderNode(Node):
         # The delivery lag of messages sent after the subscription (not the history a
         # transient-local writer replays to a new reader): the idle-priority guard's measure.
         since, worst_lag = self._subscribed_ns[topic], 0
+        sequences: list[Any] = []
         with handle:
             take = handle.take_message
             while taken < SUBSCRIPTION_DEPTH:
@@ -481,9 +519,11 @@ class RecorderNode(Node):
                 if published > since and received - published > worst_lag:
                     worst_lag = received - published
                 write(topic, data, log_time_ns=log_time, publish_time_ns=published)
+                sequences.append(info.get("publication_sequence_number"))
                 taken += 1
         if worst_lag > self.worst_lag_ns:
             self.worst_lag_ns = worst_lag
+        self._count_lost(topic, sequences)
         return taken
 
     def _write(self, topic: str, data: bytes, info: dict[str, Any]) -> None:

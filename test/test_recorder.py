@@ -35,7 +35,8 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rpp_msgs_py.bag import BagWriter, qos_profile_to_dict, read_bag, recover
+from rpp_msgs_py import bag_info
+from rpp_msgs_py.bag import LOST_METADATA, BagWriter, qos_profile_to_dict, read_bag, read_metadata, recover
 from rpp_msgs_py.cdr import JointStateCodec, WrenchStampedCodec
 from rpp_msgs_py.dds import DomainLease, localhost_env
 from rpp_msgs_py.idle import can_leave_idle
@@ -362,10 +363,49 @@ def test_recorder_delivery_lag_leaves_out_what_was_sent_before_it_subscribed(
         assert wait_until(recorded("/joint_states", 100), 10.0)
         taken_by = time.time_ns()
         assert 0 < recorder.worst_lag_ns < taken_by - sent_from
+        assert recorder.lost_counts() == {}
     finally:
         executor.shutdown()
         recorder.destroy_node()
         context.try_shutdown()
+
+
+def test_a_recorder_that_falls_behind_its_queue_counts_the_lost_messages(
+    domain: int, publishers: Publishers, tmp_path: Path
+) -> None:
+    """A burst of 1500 joint states while the recorder takes nothing: its queue of 1000 keeps
+    the newest, and the publisher's sequence numbers tell how many never reached the bag. The
+    recorder warns, the close line says LOST, the bag's rpp.lost record and ``rpp bag info``
+    give the count; the topics that lost nothing are not listed."""
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    output = tmp_path / "behind.mcap"
+    recorder = RecorderNode(context=context, parameter_overrides=[
+        Parameter("output", value=str(output)), Parameter("topics", value=list(TEST_TOPICS)),
+        Parameter("record_parameters", value=False)])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder)
+    try:
+        assert wait_until(lambda: (executor.spin_once(timeout_sec=0.01),     # the recorder discovers the topics
+                                   publishers.joint_states.get_subscription_count() > 0)[1], 10.0)
+        publishers.publish(range(1))
+        assert wait_until(lambda: (executor.spin_once(timeout_sec=0.01),
+                                   recorder.message_counts().get("/joint_states", 0) == 1)[1], 10.0)
+        publishers.publish(range(1, 1501), period_s=0.0)        # a burst, nothing taken meanwhile
+        publishers.wait_acked()
+        recorder.take_all()
+        recorded = recorder.message_counts()["/joint_states"]
+        lost = recorder.lost_counts()
+        assert recorded <= 1001 and lost == {"/joint_states": 1501 - recorded}
+        recorder.close()
+    finally:
+        executor.shutdown()
+        recorder.destroy_node()
+        context.try_shutdown()
+    assert read_metadata(output)[LOST_METADATA] == {"/joint_states": str(1501 - recorded)}
+    assert f"Lost:              /joint_states: {1501 - recorded} messages published but not recorded" \
+        in bag_info.info(output)
+    assert len(read_bag(output, ["/joint_states"])["/joint_states"]) == recorded
 
 
 def test_idle_priority_leaves_when_messages_come_late() -> None:
@@ -547,3 +587,40 @@ def test_bag_writer_keeps_no_python_state_per_message(tmp_path: Path) -> None:
             tracemalloc.stop()
     grown = sum(stat.size_diff for stat in after.compare_to(before, "filename"))
     assert grown < 20 * 1024, f"{grown} bytes more after 60000 messages in 20 chunks"
+
+
+def test_a_run_whose_recorder_lost_messages_says_so_in_its_warnings(rpp_harness) -> None:
+    """In-process, the recorder is spun by the harness: a burst of 1500 outer-loop references
+    (a topic of the run nothing else publishes here) published without spinning overflows its
+    queue. The run itself is unharmed; its result and summary warn that the bag is incomplete,
+    with the count the bag's rpp.lost record has."""
+    from trajectory_msgs.msg import MultiDOFJointTrajectory
+
+    from rpp_control.scenario import Scenario
+    from rpp_msgs_py import convert, topics
+
+    topic, sent = topics.ADMITTANCE_REFERENCE_COMMAND, 0
+    with rpp_harness.start(Scenario.load("exp1_joint_pd_step"), duration=0.5) as live:
+        recorder = live.nodes["rpp_recorder"]
+        pub = live.probe.create_publisher(MultiDOFJointTrajectory, topic, QoSProfile(depth=2000))
+
+        def publish() -> None:
+            nonlocal sent
+            pub.publish(convert.cartesian_reference(float(sent), [0.5, 0.0, 0.4], [0.0] * 3, [0.0] * 3))
+            sent += 1             # the stamp numbers the messages
+
+        deadline = time.monotonic() + 10.0
+        while recorder.message_counts().get(topic, 0) == 0 and time.monotonic() < deadline:
+            publish()
+            live.executor.spin_once(timeout_sec=0.05)
+        assert recorder.message_counts().get(topic, 0) > 0, "the recorder did not subscribe"
+        for _ in range(1500):           # nothing spins meanwhile: the recorder cannot take
+            publish()
+        result = live.finish()
+    stamps = [m.header.stamp.sec for _, m in read_bag(result.bag, [topic])[topic]]
+    lost = int(read_metadata(result.bag)[LOST_METADATA][topic])
+    # from the first one recorded (those before the subscription are not the recorder's to count)
+    assert len(stamps) + lost == sent - stamps[0] and lost >= 400 and stamps[-1] == sent - 1
+    assert result.warnings == [f"rpp_recorder lost {lost} messages of {topic} (published, never recorded): "
+                               "the bag is incomplete"]
+    assert result.summary()["warnings"] == result.warnings and result.steps == 500

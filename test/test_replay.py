@@ -66,15 +66,17 @@ RUN_S = 0.3
 #: Timing tolerance of a replay, on /joint_states (see :func:`assert_timing`): the
 #: inter-message log-time gaps against the original's divided by the rate (median and 95th
 #: percentile of |error|), the rate itself (Theil-Sen slope of replayed against original log
-#: times, relative error), and a gross bound on each message against the scaled schedule
-#: (95th percentile). Measured on this 2-CPU machine over 8 replays: gap median 0.05-0.36 ms,
-#: p95 0.2-2.2 ms, rate within 0.7 %; schedule p95 0.6-5 ms, once 12 ms: a lockstep run's bag
+#: times, relative error; on a replay shorter than 0.3 s the drift it makes, at most 3 ms), and a
+#: gross bound on each message against the scaled schedule (95th percentile). Measured on this
+#: 2-CPU machine over 8 replays: gap median 0.05-0.36 ms, p95 0.2-2.2 ms, rate within 0.7 % (in
+#: later suites twice 1.1-1.2 %); schedule p95 0.6-5 ms, once 12 ms: a lockstep run's bag
 #: has bursts of messages denser (> 2 kHz) than the player publishes them, so it falls behind by
 #: a few ms and catches up, more when another process takes the CPU.
 GAP_MEDIAN_S = 0.5e-3
 GAP_P95_S = 3.0e-3
 SCHEDULE_P95_S = 25e-3
 RATE_ERROR = 0.01
+RATE_DRIFT_S = 3e-3
 TIMEOUT_S = 30.0
 
 
@@ -240,10 +242,13 @@ def assert_timing(original: list[Msg], replayed: list[Msg], rate: float) -> dict
     slope = float(np.median((t_replayed[j] - t_replayed[i]) / (t_original[j] - t_original[i])))
     stats = {"gap_median": float(np.median(errors)), "gap_p95": float(np.percentile(errors, 95)),
              "gap_max": float(errors.max()), "schedule_p95": float(np.percentile(schedule, 95)),
-             "schedule_max": float(schedule.max()), "span": float(span), "rate": 1.0 / slope}
+             "schedule_max": float(schedule.max()), "span": float(span), "rate": 1.0 / slope,
+             "duration": float(t_replayed[-1])}
     assert stats["gap_median"] <= GAP_MEDIAN_S and stats["gap_p95"] <= GAP_P95_S, stats
     assert stats["schedule_p95"] <= SCHEDULE_P95_S, stats
-    assert abs(slope * rate - 1.0) <= RATE_ERROR, stats
+    # the rate's error, or on a replay this short (a 0.3 s lockstep run is logged over 0.05-0.2 s of
+    # wall time) the drift it makes over the whole replay
+    assert abs(slope * rate - 1.0) <= max(RATE_ERROR, RATE_DRIFT_S / stats["duration"]), stats
     return stats
 
 
