@@ -313,25 +313,23 @@ def joint_state_layout(data: bytes) -> CdrLayout:
     return walk.layout(fields, frame_id)
 
 
-def wrench_stamped_layout(data: bytes) -> CdrLayout:
-    """The :class:`CdrLayout` of a geometry_msgs/WrenchStamped: fields force, torque."""
-    walk = _Walker(data, "WrenchStamped")
+def _stamped_layout(data: bytes, what: str, fields: dict[str, int]) -> CdrLayout:
+    """A header, then float64 fields of fixed sizes (``{name: count}``, in message order)."""
+    walk = _Walker(data, what)
     walk.stamp()
     frame_id = walk.string()
-    force = walk.doubles(3)
-    torque = walk.doubles(3)
-    return walk.layout({"force": force, "torque": torque}, frame_id)
+    return walk.layout({name: walk.doubles(count) for name, count in fields.items()}, frame_id)
+
+
+def wrench_stamped_layout(data: bytes) -> CdrLayout:
+    """The :class:`CdrLayout` of a geometry_msgs/WrenchStamped: fields force, torque."""
+    return _stamped_layout(data, "WrenchStamped", {"force": 3, "torque": 3})
 
 
 def pose_stamped_layout(data: bytes) -> CdrLayout:
     """The :class:`CdrLayout` of a geometry_msgs/PoseStamped: fields position, orientation
     (x, y, z, w)."""
-    walk = _Walker(data, "PoseStamped")
-    walk.stamp()
-    frame_id = walk.string()
-    position = walk.doubles(3)
-    orientation = walk.doubles(4)
-    return walk.layout({"position": position, "orientation": orientation}, frame_id)
+    return _stamped_layout(data, "PoseStamped", {"position": 3, "orientation": 4})
 
 
 def cartesian_reference_layout(data: bytes) -> CdrLayout:
