@@ -186,8 +186,11 @@ def _publish_times(bag) -> np.ndarray:
 def test_a_realtime_run_of_exp1_keeps_its_deadline_grid_and_reports_how(rpp_harness):
     """3 s of exp1 in real time, each node a process: 3000 steps, 3001 states; the status
     reports consistent figures (fresh + stale = steps, finite jitter figures >= 0); the grid
-    never drifts: the span of the states' DDS publish times is (steps + missed deadlines) dt
-    within a couple of dt, and the loop never steps ahead of its deadlines."""
+    never drifts: state k goes out at t0 + (k + deadlines missed so far) dt plus its step's
+    own delay, so the lower envelope of publish time - k dt moves from the first states to the
+    last by the missed deadlines, within a couple of dt (the envelope of three states: one
+    state's publish delayed by a stall of the machine, 15 ms once, is no drift); and the loop
+    never steps ahead of its deadlines."""
     duration = 3.0
     scenario = Scenario.load("exp1_joint_pd_step").with_overrides(["rpp_sim.mode=realtime"])
     result = rpp_harness.run(scenario, duration=duration, processes=True)
@@ -206,9 +209,10 @@ def test_a_realtime_run_of_exp1_keeps_its_deadline_grid_and_reports_how(rpp_harn
     assert 0.9 * DT < status["step_period_median"] < 1.1 * DT
     publish = _publish_times(result.bag)
     span = publish[-1] - publish[0]
-    deadlines = steps + status["missed_deadlines"]
     assert span >= (steps - 1) * DT                           # never ahead of the deadlines
-    assert abs(span - deadlines * DT) < 2 * DT + 1e-3 * span, (span, deadlines)
+    offsets = publish - DT * np.arange(len(publish))
+    drift = offsets[-3:].min() - offsets[:3].min()
+    assert abs(drift - status["missed_deadlines"] * DT) < 2 * DT + 1e-3 * span, (drift, status["missed_deadlines"])
     assert 0.5 < steps * DT / span <= 1.01                      # loosely: it runs in real time
 
 
