@@ -236,28 +236,36 @@ def cmd_run(args: argparse.Namespace) -> int:
     realtime = _realtime_summary(result.status)
     if realtime:
         s["realtime"] = realtime
-    if args.json:
-        print(json.dumps(s, indent=2))
-        return 0 if s["status"] == "done" else 1
-    fmt = lambda v: "[" + ", ".join(f"{x:.3g}" for x in v) + "]"  # noqa: E731
-    print(f"status            {s['status']}\n"
-          f"steps             {s['steps']} ({s['sim_time_s']:.3f} s sim time in {s['wall_time_s']:.2f} s wall, "
-          f"real-time factor {s['real_time_factor']:.2f})\n"
-          f"final |error|     {fmt(s['final_error'])}\n"
-          f"max |error|       {fmt(s['max_error'])}\n"
-          f"max |torque|      {fmt(s['max_torque'])}\n"
-          f"dropped commands  {s['dropped_commands']}\n"
-          f"bag               {s['bag']}")
-    if rest:
-        print(f"rest along {rest['axis']}       measured {rest['position']:.6f} m, {rest['force']:.5g} N; "
-              f"predicted {rest['predicted_position']:.6f} m, {rest['predicted_force']:.5g} N ({rest['law']})")
-    if realtime:
-        print(f"real time         {100 * realtime['fresh_fraction']:.2f} % fresh command steps "
-              f"({realtime['fresh_command_steps']} of {realtime['fresh_command_steps'] + realtime['stale_command_steps']}),"
-              f" {realtime['late_steps']} late steps, {realtime['missed_deadlines']} missed deadlines\n"
-              f"step period       median {1e3 * realtime['step_period_median']:.3f} ms, p99 "
-              f"{1e3 * realtime['step_period_p99']:.3f} ms, max {1e3 * realtime['step_period_max']:.3f} ms")
+    print(json.dumps(s, indent=2) if args.json else summary_text(s))
     return 0 if s["status"] == "done" else 1
+
+
+def summary_text(s: dict) -> str:
+    """What ``rpp run`` prints at the end (without ``--json``): the figures of the summary
+    ``s``, its rest against the prediction and real-time figures when it has them, and a line
+    per warning (a node that died while the run went on, messages the recorder lost)."""
+    fmt = lambda v: "[" + ", ".join(f"{x:.3g}" for x in v) + "]"  # noqa: E731
+    lines = [f"status            {s['status']}",
+             f"steps             {s['steps']} ({s['sim_time_s']:.3f} s sim time in {s['wall_time_s']:.2f} s wall, "
+             f"real-time factor {s['real_time_factor']:.2f})",
+             f"final |error|     {fmt(s['final_error'])}",
+             f"max |error|       {fmt(s['max_error'])}",
+             f"max |torque|      {fmt(s['max_torque'])}",
+             f"dropped commands  {s['dropped_commands']}",
+             f"bag               {s['bag']}"]
+    rest, realtime = s.get("rest"), s.get("realtime")
+    if rest:
+        lines.append(f"rest along {rest['axis']}       measured {rest['position']:.6f} m, {rest['force']:.5g} N; "
+                     f"predicted {rest['predicted_position']:.6f} m, {rest['predicted_force']:.5g} N ({rest['law']})")
+    if realtime:
+        lines += [f"real time         {100 * realtime['fresh_fraction']:.2f} % fresh command steps "
+                  f"({realtime['fresh_command_steps']} of "
+                  f"{realtime['fresh_command_steps'] + realtime['stale_command_steps']}), {realtime['late_steps']} "
+                  f"late steps, {realtime['missed_deadlines']} missed deadlines",
+                  f"step period       median {1e3 * realtime['step_period_median']:.3f} ms, p99 "
+                  f"{1e3 * realtime['step_period_p99']:.3f} ms, max {1e3 * realtime['step_period_max']:.3f} ms"]
+    lines += [f"warning           {warning}" for warning in s.get("warnings", [])]
+    return "\n".join(lines)
 
 
 #: What the simulator's status says of a real-time run (absent in lockstep).

@@ -592,8 +592,8 @@ def test_bag_writer_keeps_no_python_state_per_message(tmp_path: Path) -> None:
 def test_a_run_whose_recorder_lost_messages_says_so_in_its_warnings(rpp_harness) -> None:
     """In-process, the recorder is spun by the harness: a burst of 1500 outer-loop references
     (a topic of the run nothing else publishes here) published without spinning overflows its
-    queue. The run itself is unharmed; its result and summary warn that the bag is incomplete,
-    with the count the bag's rpp.lost record has."""
+    queue. The run itself is unharmed; its result, its summary and what ``rpp run`` prints warn
+    that the bag is incomplete, with the count the bag's rpp.lost record has."""
     from trajectory_msgs.msg import MultiDOFJointTrajectory
 
     from rpp_control.scenario import Scenario
@@ -624,3 +624,7 @@ def test_a_run_whose_recorder_lost_messages_says_so_in_its_warnings(rpp_harness)
     assert result.warnings == [f"rpp_recorder lost {lost} messages of {topic} (published, never recorded): "
                                "the bag is incomplete"]
     assert result.summary()["warnings"] == result.warnings and result.steps == 500
+    from rpp_control.cli import summary_text
+
+    text = summary_text(result.summary()).splitlines()           # what rpp run prints
+    assert text[0] == "status            done" and text[-1] == f"warning           {result.warnings[0]}"
