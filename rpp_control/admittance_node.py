@@ -38,7 +38,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
-from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py import batching, cdr, convert, topics
 from rpp_msgs_py.executor import busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 from rpp_msgs_py.stopping import run_node
@@ -107,8 +107,9 @@ class AdmittanceNode(Node):
         self._rate_throttle = topics.SimTimeThrottle(self.params.values["rate"])
         self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
         self.updates = 0
-        self.frame_pub = topics.stream_publisher(self, MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND)
-        self.state_pub = topics.stream_publisher(self, JointState, topics.ADMITTANCE_STATE)
+        # The streams go in batches to the recorder too (rpp_msgs_py.batching): it reads neither itself.
+        self.frame_pub = batching.BatchedPublisher(self, MultiDOFJointTrajectory, topics.CARTESIAN_REFERENCE_COMMAND)
+        self.state_pub = batching.BatchedPublisher(self, JointState, topics.ADMITTANCE_STATE)
         self._state_codec = cdr.JointStateCodec(topics.FRAME0_AXES, topics.FRAME0)
         # WRENCH_QOS, as the controller: matched a little late, this reader still gets the wrench of state 0
         topics.stream_subscription(self, WrenchStamped, topics.CONTACT_WRENCH, self._on_wrench, qos=topics.WRENCH_QOS)
@@ -156,6 +157,11 @@ class AdmittanceNode(Node):
         self._first_frame = (frame, time.monotonic()) if self.updates == 1 else None
         if self._state_throttle.due(stamp):
             self.state_pub.publish(self._state_codec.encode(stamp, self.state.z, self.state.zdot))
+
+    def destroy_node(self) -> None:
+        """The messages still waiting for their batch go to the recorder first."""
+        batching.close_node(self)
+        super().destroy_node()
 
     def _resend_first_frame(self) -> None:
         """The first frame once more when no second wrench came within RESEND_FIRST_FRAME_S: in

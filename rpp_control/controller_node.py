@@ -41,7 +41,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py import batching, cdr, convert, topics
 from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 from rpp_msgs_py.stopping import run_node
@@ -218,10 +218,11 @@ class ControllerNode(Node):
         self.commands_sent = 0
         self._state_throttle = topics.SimTimeThrottle(self.params.values["state_publish_rate"])
         self._reference_throttle = topics.SimTimeThrottle(self.params.values["reference.topic_rate"])
-        self.command_pub = topics.stream_publisher(self, JointState, topics.EFFORT_COMMAND)
-        self.reference_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_REFERENCE)
-        self.error_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_ERROR)
-        self.state_pub = topics.stream_publisher(self, JointState, topics.CONTROLLER_STATE)
+        # The streams go in batches to the recorder too (rpp_msgs_py.batching): it reads none of them itself.
+        self.command_pub = batching.BatchedPublisher(self, JointState, topics.EFFORT_COMMAND)
+        self.reference_pub = batching.BatchedPublisher(self, JointState, topics.CONTROLLER_REFERENCE)
+        self.error_pub = batching.BatchedPublisher(self, JointState, topics.CONTROLLER_ERROR)
+        self.state_pub = batching.BatchedPublisher(self, JointState, topics.CONTROLLER_STATE)
         # State and command are per joint; reference and error are in the law's space (joints or frame-0 axes).
         self._joint_codec = cdr.JointStateCodec(self.model.joint_names)
         self._space_codecs = {"joint": self._joint_codec, "operational": cdr.JointStateCodec(topics.FRAME0_AXES,
@@ -267,6 +268,11 @@ class ControllerNode(Node):
             self._wrenches.clear()
             self._last_h_e = None
         self._answer_if_ready()
+
+    def destroy_node(self) -> None:
+        """The messages still waiting for their batch go to the recorder first."""
+        batching.close_node(self)
+        super().destroy_node()
 
     def _watchdog(self) -> None:
         """A state waiting for a wrench that does not come is answered with the last known h_e

@@ -46,7 +46,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py import batching, cdr, convert, topics
 from rpp_msgs_py.bag import LOST_METADATA, BagError, RawBagReader, RawMessages, read_metadata
 from rpp_msgs_py.dds import PARENT_VARIABLE, DomainLease, configure_middleware, localhost_env
 from rpp_msgs_py.executor import StreamExecutor
@@ -705,10 +705,14 @@ class LiveRun:
                         ("rpp_controller", topics.CARTESIAN_REFERENCE_COMMAND),
                         ("rpp_admittance", topics.CONTACT_WRENCH)]
 
+        def reads(node: str, topic: str) -> bool:
+            # The recorder reads a batched stream from its batch topic (rpp_msgs_py.batching).
+            read = (topic, batching.batch_topic(topic)) if node == "rpp_recorder" else (topic,)
+            return any(info.node_name == node for name in read
+                       for info in self.probe.get_subscriptions_info_by_topic(name))
+
         def recorder_ready() -> bool:
-            return self.status["status"] == "paused" and all(
-                any(info.node_name == node for info in self.probe.get_subscriptions_info_by_topic(topic))
-                for node, topic in readers)
+            return self.status["status"] == "paused" and all(reads(node, topic) for node, topic in readers)
 
         self.spin_until(recorder_ready)
         settle = time.monotonic() + 0.2   # graph information precedes endpoint matching by a little
@@ -837,11 +841,15 @@ class LiveRun:
         if self.processes:
             self._wait_recorder_drained()
         else:
+            from rpp_msgs_py.recorder_node import drain
+
             recorder = self.nodes["rpp_recorder"]
             deadline = time.monotonic() + 10.0
             while recorder.message_counts().get(topics.JOINT_STATES, 0) < steps and time.monotonic() < deadline:
                 self.executor.spin_once(timeout_sec=0.01)
-            recorder.take_all()   # e.g. the controller's last error, published after the last command
+            for node in self.nodes.values():      # e.g. the last commands, still waiting for their batch
+                batching.flush_node(node)
+            drain(self.executor, recorder)        # and e.g. the controller's last error, after the last command
         self.close()
         try:
             lost = read_metadata(self.bag).get(LOST_METADATA, {})

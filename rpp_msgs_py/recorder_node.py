@@ -4,10 +4,16 @@ A thin adapter around :class:`rpp_msgs_py.bag.BagWriter`: it discovers topics,
 subscribes raw (the CDR bytes are stored as received) with a QoS compatible with
 what the publishers offer, and writes each message with its receive time as
 ``log_time`` and the DDS source timestamp as ``publish_time`` (mcap.md items 19-22).
+A topic whose every publisher also sends it in batches (the loop's 1 kHz streams,
+:mod:`rpp_msgs_py.batching`) is read from its batch topic instead, at a fraction of the
+loop's cost; its messages go to the topic's channel as published, each with its publish time
+as ``publish_time`` and that plus the batch's delivery lag as ``log_time``. What is taken is
+held for ``HOLD_S`` and written in ``log_time`` order (item 21), so that messages taken together
+from several subscriptions and batches go in as they were received, not as they were taken.
 
 Run: ``python -m rpp_msgs_py.recorder_node --ros-args -p output:=run.mcap``. SIGINT
 or SIGTERM close the file completely; after a SIGKILL, :func:`rpp_msgs_py.bag.recover`
-repairs it, losing at most ``flush_period`` (item 28).
+repairs it, losing at most the last ``flush_period`` + ``HOLD_S`` (item 28).
 
 What ran goes into the bag as MCAP Metadata records (see :mod:`rpp_msgs_py.bag`,
 :func:`~rpp_msgs_py.bag.read_run_metadata`): ``rpp.scenario`` from the read-only
@@ -28,7 +34,9 @@ watches how late messages arrive: too late, and the middleware threads go back t
 
 from __future__ import annotations
 
+import bisect
 import faulthandler
+import itertools
 import signal
 import threading
 import time
@@ -63,7 +71,7 @@ from rpp_msgs_py.bag import (
     qos_profile_to_dict,
     type_hash_from_share,
 )
-from rpp_msgs_py import idle
+from rpp_msgs_py import batching, idle
 from rpp_msgs_py.dds import configure_middleware
 from rpp_msgs_py.params import refuse_unknown_parameters
 
@@ -77,6 +85,10 @@ POLL_PERIOD_S = 0.01
 #: turn (at most; ~0.2 ms each, rebuilding rclpy's wait set from every entity of the node):
 #: the latency of its parameter services and of the answers to its parameter requests.
 STANDARD_TURN_PERIOD_S = 0.05
+#: How long a taken message is held before it is written [s]: more than a batch's age
+#: (rpp_msgs_py.batching.FLUSH_PERIOD_S) plus a poll, so that messages go in by log_time.
+HOLD_S = 0.2
+HOLD_NS = int(HOLD_S * 1e9)
 #: Seconds after a stop request at which a recorder still closing prints every thread's traceback.
 CLOSE_TRACEBACK_AFTER_S = 12.0
 CHUNK_SIZE_RANGE = (1024, 1 << 30)
@@ -86,6 +98,10 @@ NODE_DISCOVERY_PERIOD_S = 0.1
 PARAMETER_TIMEOUT_S = 5.0
 #: Recorder parameters left out of its own rpp.parameters record (``run_metadata`` is rpp.scenario).
 _OWN_PARAMETERS_NOT_RECORDED = ("run_metadata",)
+
+
+def _log_time(held: tuple[int, int, str, bytes, int]) -> int:
+    return held[0]
 
 
 def default_output() -> str:
@@ -100,7 +116,7 @@ class RecorderConfig:
     output: path of the .mcap file. topics: absolute topic names; empty = every
     topic of the graph. discovery_period [s]: how often the graph is searched for
     new topics. chunk_size [bytes]: chunk size target. flush_period [s]: longest
-    time a received message stays in memory before reaching the OS. idle_priority: the
+    time a written message stays in memory before reaching the OS (after ``HOLD_S``). idle_priority: the
     recorder process's middleware threads under SCHED_IDLE (:mod:`rpp_msgs_py.idle`).
     """
 
@@ -188,7 +204,9 @@ class RecorderNode(Node):
             chunk_size=self.config.chunk_size,
             flush_period_ns=int(self.config.flush_period * 1e9),
         )
+        # Per recorded topic: the subscription it is read from, its own or its batch topic's.
         self._subscriptions_by_topic: dict[str, Subscription] = {}
+        self._batched: set[str] = set()
         self._subscribed_ns: dict[str, int] = {}
         #: The largest delivery lag [ns] (receive - source time) of a message taken since the
         #: last reset to 0 (messages a transient-local writer had sent before the subscription left out).
@@ -198,6 +216,9 @@ class RecorderNode(Node):
         self._lost: dict[str, int] = {}
         self._unrecordable: set[str] = set()
         self._last_log_time_ns = 0
+        # Messages taken but not written yet: (log_time, order, topic, data, publish_time); see _write_held.
+        self._held: list[tuple[int, int, str, bytes, int]] = []
+        self._order = itertools.count()
         self._fetches: dict[str, _ParameterFetch] = {}
         self._nodes_seen: set[str] = {self.get_fully_qualified_name()}
         self._write_own_metadata()
@@ -381,9 +402,13 @@ class RecorderNode(Node):
         self.destroy_client(fetch.get_client)
 
     def message_counts(self) -> dict[str, int]:
-        """Messages recorded so far per subscribed topic (zeros included)."""
+        """Messages recorded so far per subscribed topic (zeros included), those taken but
+        not yet written (held, see :meth:`_write_held`) among them."""
         with self._lock:
-            return self._bag.message_counts()
+            counts = self._bag.message_counts()
+            for _, _, topic, _, _ in self._held:
+                counts[topic] += 1
+            return counts
 
     def lost_counts(self) -> dict[str, int]:
         """Messages lost so far per topic that lost any: published but never recorded (see
@@ -423,6 +448,7 @@ class RecorderNode(Node):
             self._flush_timer.cancel()
             if self._node_timer is not None:
                 self._node_timer.cancel()
+            self._write_held(everything=True)
             if self._lost:
                 self._bag.add_metadata(LOST_METADATA, {topic: str(n) for topic, n in self._lost.items()})
             self._bag.close()
@@ -436,18 +462,58 @@ class RecorderNode(Node):
         super().destroy_node()
 
     def _discover(self) -> None:
-        """Subscribe to every wanted topic that has a publisher and is new."""
+        """Subscribe to every wanted topic that has a publisher and is new: to its batch
+        topic if every publisher batches it (:mod:`rpp_msgs_py.batching`), else to the topic.
+        A topic read from its batches that gains a publisher which does not batch it is
+        read from the topic from then on."""
         wanted = set(self.config.topics)
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subscriptions_by_topic or topic in self._unrecordable:
+            if batching.is_batch_topic(topic) or topic in self._unrecordable:
+                continue
+            if topic in self._subscriptions_by_topic:
+                if topic in self._batched and self._batch_publishers(topic) is None:
+                    self._read_directly(topic, types)
                 continue
             if wanted and topic not in wanted:
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if publishers:  # their QoS decides ours; wait for one to appear
-                self._subscribe(topic, types, publishers)
+                self._subscribe(topic, types, publishers, self._batch_publishers(topic, publishers))
 
-    def _subscribe(self, topic: str, types: Sequence[str], publishers: Sequence[TopicEndpointInfo]) -> None:
+    def _batch_publishers(self, topic: str, publishers: Sequence[TopicEndpointInfo] | None = None
+                          ) -> list[TopicEndpointInfo] | None:
+        """The publishers of ``topic``'s batch topic if every publisher of ``topic`` is among
+        them (its node publishes both), else None."""
+        if publishers is None:
+            publishers = self.get_publishers_info_by_topic(topic)
+        batchers = self.get_publishers_info_by_topic(batching.batch_topic(topic))
+        if not batchers:
+            return None
+        batching_nodes = {(info.node_namespace, info.node_name) for info in batchers}
+        if all((info.node_namespace, info.node_name) in batching_nodes for info in publishers):
+            return batchers
+        return None
+
+    def _read_directly(self, topic: str, types: Sequence[str]) -> None:
+        """Switch ``topic`` from its batches to its own subscription (a publisher that does not
+        batch appeared). Messages of the batching publisher still in its last unsent batch
+        are recorded twice or not at all: said in the log."""
+        with self._lock:
+            if self._bag.closed:
+                return
+            self._take_batches(topic)
+            old = self._subscriptions_by_topic.pop(topic)
+            self._batched.discard(topic)
+            self._last_sequence.pop(topic, None)
+        self.destroy_subscription(old)
+        publishers = self.get_publishers_info_by_topic(topic)
+        self._subscriptions_by_topic[topic] = self.create_subscription(
+            message_class(types[0]), topic, partial(self._on_message, topic), subscription_qos(publishers), raw=True)
+        self.get_logger().warning(f"{topic} has a publisher that does not batch it: reading the topic itself from "
+                                  "now on (the last batch's messages may be recorded twice or missed)")
+
+    def _subscribe(self, topic: str, types: Sequence[str], publishers: Sequence[TopicEndpointInfo],
+                   batch_publishers: Sequence[TopicEndpointInfo] | None = None) -> None:
         type_name = types[0]
         if len(types) > 1:
             self.get_logger().warning(f"{topic} has several types {list(types)}; recording {type_name}")
@@ -471,34 +537,56 @@ class RecorderNode(Node):
             self._unrecordable.add(topic)
             return
         self._subscribed_ns[topic] = time.time_ns()
+        if batch_publishers:
+            self._batched.add(topic)
+            self._subscriptions_by_topic[topic] = self.create_subscription(
+                batching.BATCH_TYPE, batching.batch_topic(topic), partial(self._on_batch, topic),
+                subscription_qos(batch_publishers), raw=True)
+            self.get_logger().info(f"recording {topic} [{type_name}] from its batches on {batching.batch_topic(topic)}")
+            return
         self._subscriptions_by_topic[topic] = self.create_subscription(
             msg_type, topic, partial(self._on_message, topic), subscription_qos(publishers), raw=True
         )
         self.get_logger().info(f"recording {topic} [{type_name}]")
 
     def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
-        """Write this message, then every message already queued on the same
-        subscription: one executor turn per batch rather than per message."""
+        """Take this message, then every message already queued on the same subscription:
+        one executor turn per batch rather than per message (in-process recorders)."""
         with self._lock:
             if self._bag.closed:
                 return
-            self._write(topic, data, info)
+            self._hold(topic, data, info)
             self._count_lost(topic, [info.get("publication_sequence_number")])
             self._take_queued(topic)
+            self._write_held()
+
+    def _on_batch(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        """Take this batch's messages, then those of every batch already queued."""
+        with self._lock:
+            if self._bag.closed:
+                return
+            self._hold_batch(topic, data, info)
+            self._take_batches(topic)
+            self._write_held()
 
     def take_all(self) -> int:
-        """Write every message queued on any subscription, without an executor turn
-        per message (the polling loop of :func:`main`); returns how many."""
+        """Take every message queued on any subscription, without an executor turn per
+        message (the polling loop of :func:`main`), and write those held for long enough
+        (:meth:`_write_held`); returns how many were taken."""
         with self._lock:
             if self._bag.closed:
                 return 0
-            return sum(self._take_queued(topic) for topic in list(self._subscriptions_by_topic))
+            taken = sum(self._take_batches(topic) if topic in self._batched else self._take_queued(topic)
+                        for topic in list(self._subscriptions_by_topic))
+            self._write_held()
+            return taken
 
     def _take_queued(self, topic: str) -> int:
-        """Take and write what is queued on ``topic``'s subscription (as :meth:`_write`
-        does, inlined: this loop is the recorder's cost per message). The caller holds the lock."""
+        """Take what is queued on ``topic``'s subscription and hold it for writing (as
+        :meth:`_hold` does, inlined: this loop is the recorder's cost per message). The
+        caller holds the lock."""
         sub, taken = self._subscriptions_by_topic[topic], 0
-        write, msg_type = self._bag.write, sub.msg_type
+        msg_type, held, order = sub.msg_type, self._held, self._order
         handle = sub.handle
         # The delivery lag of messages sent after the subscription (not the history a
         # transient-local writer replays to a new reader): the idle-priority guard's measure.
@@ -511,14 +599,11 @@ class RecorderNode(Node):
                 if message is None:
                     break
                 data, info = message
-                received = log_time = info.get("received_timestamp") or time.time_ns()
-                if log_time < self._last_log_time_ns:
-                    log_time = self._last_log_time_ns
-                self._last_log_time_ns = log_time
-                published = info.get("source_timestamp") or log_time
+                received = info.get("received_timestamp") or time.time_ns()
+                published = info.get("source_timestamp") or received
                 if published > since and received - published > worst_lag:
                     worst_lag = received - published
-                write(topic, data, log_time_ns=log_time, publish_time_ns=published)
+                held.append((received, next(order), topic, data, published))
                 sequences.append(info.get("publication_sequence_number"))
                 taken += 1
         if worst_lag > self.worst_lag_ns:
@@ -526,22 +611,81 @@ class RecorderNode(Node):
         self._count_lost(topic, sequences)
         return taken
 
-    def _write(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
-        """log_time = DDS receive time (Unix epoch ns), held non-decreasing across
-        topics (item 21); publish_time = the sender's source timestamp (item 22).
-        The caller holds the lock."""
+    def _hold(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        """Hold one message for writing: log_time = its DDS receive time (Unix epoch ns),
+        publish_time = the sender's source timestamp (items 20-22). The caller holds the lock."""
         received = info.get("received_timestamp") or time.time_ns()
-        log_time = max(received, self._last_log_time_ns)
-        self._last_log_time_ns = log_time
-        published = info.get("source_timestamp") or log_time
+        published = info.get("source_timestamp") or received
         if published > self._subscribed_ns[topic]:
             self.worst_lag_ns = max(self.worst_lag_ns, received - published)
-        self._bag.write(topic, data, log_time_ns=log_time, publish_time_ns=published)
+        self._held.append((received, next(self._order), topic, data, published))
+
+    def _take_batches(self, topic: str) -> int:
+        """Take the batches queued for ``topic`` and hold their messages (see
+        :meth:`_hold_batch`); returns how many messages. The caller holds the lock."""
+        sub, taken = self._subscriptions_by_topic[topic], 0
+        with sub.handle:
+            for _ in range(SUBSCRIPTION_DEPTH):
+                message = sub.handle.take_message(sub.msg_type, True)
+                if message is None:
+                    break
+                taken += self._hold_batch(topic, *message)
+        return taken
+
+    def _hold_batch(self, topic: str, data: bytes, info: dict[str, Any]) -> int:
+        """Hold a batch's messages for ``topic``'s channel: publish_time = the time each was
+        published, log_time = that plus the batch's delivery lag (when it would have been
+        received on its own); the batch's message indices count the lost ones. A batch that
+        does not decode is logged and skipped. The caller holds the lock."""
+        try:
+            first, entries = batching.decode(data)
+        except batching.BatchError as error:
+            self.get_logger().error(f"{batching.batch_topic(topic)}: skipping a batch: {error}",
+                                    throttle_duration_sec=1.0)
+            return 0
+        received = info.get("received_timestamp") or time.time_ns()
+        sent = info.get("source_timestamp") or received
+        lag = max(0, received - sent)
+        if sent > self._subscribed_ns[topic]:
+            self.worst_lag_ns = max(self.worst_lag_ns, lag)
+        held, order = self._held, self._order
+        for published, message in entries:
+            published = published or sent
+            held.append((published + lag, next(order), topic, message, published))
+        self._count_lost(topic, list(range(first, first + len(entries))))
+        return len(entries)
+
+    def _write_held(self, everything: bool = False) -> None:
+        """Write, in log_time order, the held messages received more than HOLD_S ago (or all):
+        the messages of several subscriptions and batches taken in one go interleave in
+        time, and a batch brings messages up to ``batching.FLUSH_PERIOD_S`` old. A message
+        held back less than its delay behind one already written gets that one's log_time,
+        so log_time never decreases in the file (item 21). The caller holds the lock."""
+        held = self._held
+        if not held:
+            return
+        held.sort()
+        cut = len(held) if everything else bisect.bisect_right(held, time.time_ns() - HOLD_NS, key=_log_time)
+        if cut == 0:
+            return
+        due, self._held = held[:cut], held[cut:]
+        write, last = self._bag.write, self._last_log_time_ns
+        for log_time, _, topic, data, published in due:
+            if log_time < last:
+                log_time = last
+            last = log_time
+            try:
+                write(topic, data, log_time_ns=log_time, publish_time_ns=published)
+            except ValueError as error:       # not CDR (a raw publisher sent other bytes)
+                self.get_logger().error(f"{topic}: skipping a message: {error}", throttle_duration_sec=1.0)
+        self._last_log_time_ns = last
 
     def _flush(self) -> None:
-        """Hand the open chunk to the OS even when no new message closes it."""
+        """Write what was held long enough and hand the open chunk to the OS, even when no
+        new message comes."""
         with self._lock:
             if not self._bag.closed:
+                self._write_held()
                 self._bag.flush()
 
 

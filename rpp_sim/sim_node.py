@@ -113,7 +113,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 
-from rpp_msgs_py import cdr, convert, topics
+from rpp_msgs_py import batching, cdr, convert, topics
 from rpp_msgs_py.executor import StreamExecutor, busy_wait_spec
 from rpp_msgs_py.stopping import StopRequest, run_node
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
@@ -149,7 +149,8 @@ def parameter_specs() -> list[ParamSpec]:
         busy_wait_spec("the next command (lockstep)"),
         ParamSpec("start_paused", "bool", False, "when ready, wait for ~/resume before t = 0 (lets a recorder "
                   "subscribe to every topic first)", read_only=True),
-        ParamSpec("min_subscribers", "int", 1, "lockstep: /joint_states readers to wait for before t = 0",
+        ParamSpec("min_subscribers", "int", 1, "lockstep: /joint_states readers to wait for before t = 0 (a recorder reading "
+                  "its batches counts)",
                   read_only=True, minimum=0, maximum=100),
         floats_spec("q0", (), f"initial joint positions, used at start and reset ({per_joint})"),
         floats_spec("qdot0", (), f"initial joint velocities ({per_joint})"),
@@ -288,13 +289,14 @@ class SimNode(Node):
         # The end-effector pose needs the RPP arm's kinematics (None: a robot without them).
         self._kinematics: RppModel | None = self.model if isinstance(self.model, RppModel) else None
 
-        self.state_pub = topics.stream_publisher(self, JointState, topics.JOINT_STATES)
-        self.wrench_pub = topics.stream_publisher(self, WrenchStamped, topics.CONTACT_WRENCH, topics.WRENCH_QOS)
+        # The streams go in batches to the recorder too (rpp_msgs_py.batching): it reads none of them itself.
+        self.state_pub = batching.BatchedPublisher(self, JointState, topics.JOINT_STATES)
+        self.wrench_pub = batching.BatchedPublisher(self, WrenchStamped, topics.CONTACT_WRENCH, topics.WRENCH_QOS)
         # Created for every robot, though only the RPP arm publishes a pose: the harness waits
         # until the recorder reads each stream topic, and the recorder subscribes only to
         # topics that have a publisher. /rpp/contact_wrench stays zeros without a wall.
-        self.pose_pub = topics.stream_publisher(self, PoseStamped, topics.EE_POSE)
-        self.clock_pub = topics.stream_publisher(self, Clock, topics.CLOCK)
+        self.pose_pub = batching.BatchedPublisher(self, PoseStamped, topics.EE_POSE)
+        self.clock_pub = batching.BatchedPublisher(self, Clock, topics.CLOCK)
         self.status_pub = self.create_publisher(String, topics.SIM_STATUS, topics.LATCHED_QOS)
         # As diagnostic_updater publishes: rclpy's default QoS (reliable, volatile, depth 10).
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
@@ -520,6 +522,7 @@ class SimNode(Node):
         self._awaiting_ns = None
         self._final = False
         self._set_running(False)
+        batching.flush_node(self)     # the recorder has every state before the status says the run ended
         (self.get_logger().error if status == "failed" else self.get_logger().info)(
             f"run {status} after {self.sim.step_count} steps (t = {self.sim.t:.3f} s)"
             + (f": {reason}" if reason else ""))
@@ -535,6 +538,11 @@ class SimNode(Node):
             while not pub.wait_for_all_acked(Duration(seconds=0.05)):
                 if stop() or time.monotonic() > deadline:
                     return
+
+    def destroy_node(self) -> None:
+        """The messages still waiting for their batch go to the recorder first."""
+        batching.close_node(self)
+        super().destroy_node()
 
     @property
     def finished(self) -> bool:

@@ -296,10 +296,10 @@ def check_bag(
     _check_channels(channels, schemas, expected)
     stats = next(r for _, _, r in summary_section if isinstance(r, Statistics))
     # Item 24: one rosbag2 record; any others are the run's metadata (rpp.scenario,
-    # rpp.parameters./<node>: see rpp_msgs_py.bag), string to string like every Metadata.
+    # rpp.parameters./<node>, rpp.lost: see rpp_msgs_py.bag), string to string like every Metadata.
     names = [m.name for _, _, m in metadata_records]
     assert names.count("rosbag2") == 1, "item 24"
-    assert all(n == "rosbag2" or re.fullmatch(r"rpp\.(scenario|parameters\./\S+)", n) for n in names), names
+    assert all(n == "rosbag2" or re.fullmatch(r"rpp\.(scenario|lost|parameters\./\S+)", n) for n in names), names
     assert all(isinstance(k, str) and isinstance(v, str) for _, _, m in metadata_records for k, v in m.metadata.items())
     (rosbag2,) = [m for _, _, m in metadata_records if m.name == "rosbag2"]
     assert set(rosbag2.metadata) == {"serialized_metadata"}, "item 24"

@@ -82,9 +82,11 @@ def expected_topics(path: Path) -> dict[str, TopicSpec]:
 @pytest.fixture(scope="module")
 def exp1_bag(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """A 0.3 s run of exp1 (what ``rpp_harness.run(Scenario.load("exp1_joint_pd_step"),
-    duration=0.3)`` gives), shared by the tests of this module."""
+    duration=0.3)`` gives), shared by the tests of this module; in chunks of 64 KiB, so that a
+    damaged chunk leaves others to recover."""
     with Harness(workdir=tmp_path_factory.mktemp("exp1")) as harness:
-        yield harness.run(Scenario.load("exp1_joint_pd_step"), duration=RUN_S).bag
+        yield harness.run(Scenario.load("exp1_joint_pd_step"), duration=RUN_S,
+                          recorder_parameters={"chunk_size": 65536}).bag
 
 
 def independent_counts(path: Path) -> tuple[dict[str, int], int, int]:
@@ -359,7 +361,8 @@ def test_a_damaged_chunk_or_summary_is_one_error_line_in_every_reader_and_recove
     blob = exp1_bag.read_bytes()
     total = sum(independent_counts(exp1_bag)[0].values())
     spans = chunk_spans(blob)
-    offset, length, lost = max(spans, key=lambda span: span[1])          # the run's data: the biggest chunk
+    # The run's data: the biggest chunk after the first (which defines the channels).
+    offset, length, lost = max(spans[1:], key=lambda span: span[1])
     middle = offset + length // 2
     assert offset + 100 < middle - 2500 and middle + 2500 < offset + length, "inside the chunk's records"
     damaged = bytearray(blob)
