@@ -159,22 +159,25 @@ class BatchedPublisher:
         if len(entries) >= self.batch_size or now - entries[0][0] >= FLUSH_PERIOD_NS:
             self.flush()
 
-    def flush(self) -> None:
-        """Send the messages kept so far as one batch (nothing if there are none)."""
+    def flush(self) -> bool:
+        """Send the messages kept so far as one batch; whether a batch went out (none: no
+        message kept, or nobody to send a volatile batch to)."""
         entries = self._entries
         if not entries:
-            return
+            return False
         self._entries = []
         first, self.next_index = self.next_index, self.next_index + len(entries)
         if self._keeps_history or self.batch_publisher.get_subscription_count() > 0:
             self.batch_publisher.publish(encode(first, entries))
+            return True
+        return False
 
     def close(self, timeout_s: float = 0.5) -> None:
         """Before the node goes: send what is kept and give the readers up to ``timeout_s``
-        to acknowledge it (reliable ones)."""
+        to acknowledge that batch (reliable ones)."""
         try:
-            self.flush()
-            self.batch_publisher.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
+            if self.flush():
+                self.batch_publisher.wait_for_all_acked(Duration(nanoseconds=int(timeout_s * 1e9)))
         except Exception:  # noqa: BLE001 - the context is shut down already: nothing can be sent
             pass
 

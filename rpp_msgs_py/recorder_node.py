@@ -665,7 +665,9 @@ class RecorderNode(Node):
         if not held:
             return
         held.sort()
-        cut = len(held) if everything else bisect.bisect_right(held, time.time_ns() - HOLD_NS, key=_log_time)
+        # Due: older than HOLD_S before now, or before the newest held (should the clock step back).
+        due_before = max(time.time_ns(), held[-1][0]) - HOLD_NS
+        cut = len(held) if everything else bisect.bisect_right(held, due_before, key=_log_time)
         if cut == 0:
             return
         due, self._held = held[:cut], held[cut:]

@@ -19,6 +19,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
+from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
 
@@ -31,7 +32,7 @@ from rpp_msgs_py.recorder_node import RecorderNode
 from rpp_msgs_py.topics import STREAM_QOS, WRENCH_QOS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_bag import TopicSpec, check_bag, joint_state  # noqa: E402
+from test_bag import TopicSpec, check_bag, joint_state, wrench  # noqa: E402
 
 TOPIC = "/joint_states"
 
@@ -94,13 +95,13 @@ def domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
 class Graph:
     """A publisher context and an in-process recorder of /joint_states, in one domain."""
 
-    def __init__(self, domain_id: int, output: Path) -> None:
+    def __init__(self, domain_id: int, output: Path, topics: tuple[str, ...] = (TOPIC,)) -> None:
         self.context, self.recorder_context = Context(), Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         rclpy.init(context=self.recorder_context, domain_id=domain_id)
         self.node = rclpy.create_node("rpp_test_batcher", context=self.context)
         self.recorder = RecorderNode(context=self.recorder_context, parameter_overrides=[
-            Parameter("output", value=str(output)), Parameter("topics", value=[TOPIC]),
+            Parameter("output", value=str(output)), Parameter("topics", value=list(topics)),
             Parameter("record_parameters", value=False), Parameter("discovery_period", value=0.1)])
         self.executor = SingleThreadedExecutor(context=self.recorder_context)
         self.executor.add_node(self.recorder)
@@ -202,6 +203,36 @@ def test_the_recorder_counts_a_lost_batchs_messages_and_skips_a_malformed_batch(
     finally:
         graph.close()
     assert [r.message for r in contents.messages[TOPIC]] == [joint_state(i) for i in (*range(5), *range(10, 15))]
+
+
+def test_messages_of_a_batched_and_a_plain_topic_go_into_the_bag_interleaved_as_published(
+    domain: int, tmp_path: Path
+) -> None:
+    """300 joint states through a BatchedPublisher alternating with 300 plain /wrench messages,
+    1 ms apart: the recorder takes a batch of 50 joint states at once, but writes by log_time,
+    so in the file the two topics alternate as they were published (not in blocks of 50)."""
+    output = tmp_path / "interleaved.mcap"
+    graph = Graph(domain, output, topics=(TOPIC, "/wrench"))
+    try:
+        states = batching.BatchedPublisher(graph.node, JointState, TOPIC)
+        wrenches = graph.node.create_publisher(WrenchStamped, "/wrench", STREAM_QOS)
+        assert graph.spin_until(lambda: states.get_subscription_count() == 1 and wrenches.get_subscription_count() == 1)
+        for i in range(300):
+            states.publish(serialize_message(joint_state(i)))
+            wrenches.publish(wrench(i))
+            graph.executor.spin_once(timeout_sec=0.001)
+        states.close()
+        assert graph.spin_until(lambda: graph.recorded() == 300 and graph.recorder.message_counts()["/wrench"] == 300)
+        graph.recorder.close()
+        contents = check_bag(output, {TOPIC: TopicSpec("sensor_msgs/msg/JointState"),
+                                      "/wrench": TopicSpec("geometry_msgs/msg/WrenchStamped")})
+    finally:
+        graph.close()
+    assert [r.message for r in contents.messages[TOPIC]] == [joint_state(i) for i in range(300)]
+    with open(output, "rb") as stream:
+        order = [channel.topic for _, channel, _ in make_reader(stream).iter_messages(log_time_order=False)]
+    switches = sum(a != b for a, b in zip(order, order[1:]))
+    assert switches >= 300, f"{switches} changes of topic in file order: written in blocks, not as published"
 
 
 STREAMS = ("/joint_states", "/rpp/effort_command", "/rpp/contact_wrench", "/rpp/ee_pose", "/clock",
