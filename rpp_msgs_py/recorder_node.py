@@ -6,8 +6,8 @@ what the publishers offer, and writes each message with its receive time as
 ``log_time`` and the DDS source timestamp as ``publish_time`` (mcap.md items 19-22).
 A topic whose every publisher also sends it in batches (the loop's 1 kHz streams,
 :mod:`rpp_msgs_py.batching`) is read from its batch topic instead, at a fraction of the
-loop's cost; its messages go to the topic's channel as published, each with its publish time
-as ``publish_time`` and that plus the batch's delivery lag as ``log_time``. What is taken is
+loop's cost; its messages go to the topic's channel as published, each with the time it was
+published as ``publish_time`` and ``log_time`` (the batch came later). What is taken is
 held for ``HOLD_S`` and written in ``log_time`` order (item 21), so that messages taken together
 from several subscriptions and batches go in as they were received, not as they were taken.
 
@@ -81,6 +81,7 @@ SUBSCRIPTION_DEPTH = 1000
 PERIOD_RANGE_S = (0.01, 60.0)
 #: How often the recorder process takes what its subscriptions have queued.
 POLL_PERIOD_S = 0.01
+POLL_PERIOD_NS = int(POLL_PERIOD_S * 1e9)
 #: How often the recorder process gives its timers, services and clients a standard executor
 #: turn (at most; ~0.2 ms each, rebuilding rclpy's wait set from every entity of the node):
 #: the latency of its parameter services and of the answers to its parameter requests.
@@ -219,6 +220,7 @@ class RecorderNode(Node):
         # Messages taken but not written yet: (log_time, order, topic, data, publish_time); see _write_held.
         self._held: list[tuple[int, int, str, bytes, int]] = []
         self._order = itertools.count()
+        self._next_write_ns = 0
         self._fetches: dict[str, _ParameterFetch] = {}
         self._nodes_seen: set[str] = {self.get_fully_qualified_name()}
         self._write_own_metadata()
@@ -633,10 +635,11 @@ class RecorderNode(Node):
         return taken
 
     def _hold_batch(self, topic: str, data: bytes, info: dict[str, Any]) -> int:
-        """Hold a batch's messages for ``topic``'s channel: publish_time = the time each was
-        published, log_time = that plus the batch's delivery lag (when it would have been
-        received on its own); the batch's message indices count the lost ones. A batch that
-        does not decode is logged and skipped. The caller holds the lock."""
+        """Hold a batch's messages for ``topic``'s channel: log_time = publish_time = the time
+        each was published (the batch's receive time says when the batch came, not the
+        message; a publisher's times increase, so the topic stays in order); the batch's
+        message indices count the lost ones. A batch that does not decode is logged and
+        skipped. The caller holds the lock."""
         try:
             first, entries = batching.decode(data)
         except batching.BatchError as error:
@@ -645,28 +648,33 @@ class RecorderNode(Node):
             return 0
         received = info.get("received_timestamp") or time.time_ns()
         sent = info.get("source_timestamp") or received
-        lag = max(0, received - sent)
         if sent > self._subscribed_ns[topic]:
-            self.worst_lag_ns = max(self.worst_lag_ns, lag)
+            self.worst_lag_ns = max(self.worst_lag_ns, received - sent)
         held, order = self._held, self._order
         for published, message in entries:
             published = published or sent
-            held.append((published + lag, next(order), topic, message, published))
+            held.append((published, next(order), topic, message, published))
         self._count_lost(topic, list(range(first, first + len(entries))))
         return len(entries)
 
     def _write_held(self, everything: bool = False) -> None:
-        """Write, in log_time order, the held messages received more than HOLD_S ago (or all):
-        the messages of several subscriptions and batches taken in one go interleave in
-        time, and a batch brings messages up to ``batching.FLUSH_PERIOD_S`` old. A message
-        held back less than its delay behind one already written gets that one's log_time,
-        so log_time never decreases in the file (item 21). The caller holds the lock."""
+        """Write, in log_time order, the held messages whose log_time is more than HOLD_S old
+        (or all): the messages of several subscriptions and batches taken in one go
+        interleave in time, and a batch brings messages up to ``batching.FLUSH_PERIOD_S``
+        old. A message that comes later still than one already written with a later log_time
+        gets that one's, so log_time never decreases in the file (item 21). At most once a
+        poll period unless ``everything``. The caller holds the lock."""
         held = self._held
         if not held:
             return
+        now = time.time_ns()
+        if not everything:
+            if now < self._next_write_ns:     # at most once a poll period (in-process: a callback per message)
+                return
+            self._next_write_ns = now + POLL_PERIOD_NS
         held.sort()
         # Due: older than HOLD_S before now, or before the newest held (should the clock step back).
-        due_before = max(time.time_ns(), held[-1][0]) - HOLD_NS
+        due_before = max(now, held[-1][0]) - HOLD_NS
         cut = len(held) if everything else bisect.bisect_right(held, due_before, key=_log_time)
         if cut == 0:
             return

@@ -131,7 +131,7 @@ def test_the_recorder_reads_a_batched_stream_from_its_batches_and_records_every_
     """1000 joint states through a BatchedPublisher: the recorder subscribes to the batch topic,
     not to /joint_states, and the bag's /joint_states channel holds all 1000 as published (the
     topic's type, hash and offered QoS: every mcap.md item), each with the time it was published
-    as publish_time and that plus its batch's delivery lag as log_time. A second publisher of
+    as publish_time and log_time. A second publisher of
     /joint_states that does not batch: the recorder reads the topic itself from then on."""
     output = tmp_path / "batched.mcap"
     graph = Graph(domain, output)
@@ -169,9 +169,8 @@ def test_the_recorder_reads_a_batched_stream_from_its_batches_and_records_every_
     batched = records[:1000]
     assert all(started <= r.publish_time <= ended for r in batched)
     assert all(a.publish_time <= b.publish_time for a, b in zip(batched, batched[1:]))
-    assert all(r.publish_time < r.log_time for r in records)
-    # log_time: the publish time plus its batch's delivery lag, so the file keeps the publishing's pace
-    assert len({r.log_time - r.publish_time for r in batched}) <= 1000 // batching.BATCH_SIZE
+    assert all(r.log_time == r.publish_time for r in batched), "the time it was published, not its batch's"
+    assert all(r.publish_time < r.log_time for r in records[1000:]), "read from the topic: the receive time"
 
 
 def test_the_recorder_counts_a_lost_batchs_messages_and_skips_a_malformed_batch(

@@ -17,7 +17,7 @@ import pytest
 
 from rpp_control.harness import RunError
 from rpp_control.scenario import Scenario
-from rpp_msgs_py import topics
+from rpp_msgs_py import batching, topics
 from rpp_msgs_py.bag import read_bag
 from rpp_sim.model import RppModel
 
@@ -401,9 +401,10 @@ def test_in_real_time_the_inner_loop_answers_at_once_and_holds_a_dead_outer_node
     x_held = used["position"][held][0]
     assert all(np.array_equal(x, x_held) for x in used["position"][held])                     # one frame held
     # ... the outer loop's last: the frame the recorder got last or one a few of the frame's 1 ms
-    # steps from it (the kill may come between the frame's delivery to the controller and to the recorder)
+    # steps from it (the kill may come between the frame's delivery to the controller and to the
+    # recorder, which gets the frames in batches: a killed node's last batch never goes out)
     x_last, x_step = frames["x"][-1], np.linalg.norm(frames["x"][-1] - frames["x"][-2])
-    assert np.linalg.norm(x_held - x_last) <= 25 * x_step, (x_held, x_last, x_step)
+    assert np.linalg.norm(x_held - x_last) <= (25 + batching.BATCH_SIZE) * x_step, (x_held, x_last, x_step)
     assert not used["velocity"][-1].any() and not used["effort"][-1].any()                     # at rest
     logs = [m for _, m in read_bag(result.bag, [topics.ROSOUT])[topics.ROSOUT] if m.name == "rpp_controller"]
     assert any(m.level == Log.INFO and "steps in real time: not waiting" in m.msg for m in logs)

@@ -497,12 +497,15 @@ def test_exp1_is_reproduced_bit_for_bit_and_a_gain_change_shows_where_it_acts(
 
 
 def test_live_gain_change_and_law_switch_are_replayed_at_their_time(tmp_path: Path) -> None:
+    # Each change is made with the simulator paused: an in-process lockstep run goes on at
+    # thousands of steps a second while the parameter service answers, and could end first.
     with Harness(workdir=tmp_path) as harness:
         with harness.start(Scenario.load("exp1_joint_pd_step"), duration=0.5) as live:
-            live.spin_until_sim_time(0.15)
-            assert live.set_parameters("rpp_controller", **{"joint_pd.kp": [600.0, 380.0, 250.0]})[0].successful
-            live.spin_until_sim_time(0.3)
-            assert live.set_parameters("rpp_controller", controller="inverse_dynamics")[0].successful
+            for t, change in ((0.15, {"joint_pd.kp": [600.0, 380.0, 250.0]}), (0.3, {"controller": "inverse_dynamics"})):
+                live.spin_until_sim_time(t)
+                assert live.trigger("/rpp_sim/pause").success
+                assert live.set_parameters("rpp_controller", **change)[0].successful
+                assert live.trigger("/rpp_sim/resume").success
             bag = live.finish().bag
     report = assert_controller_unchanged(bag)
     assert report.changes_applied == 2
