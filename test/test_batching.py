@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 import time
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable
 
 import pytest
 import rclpy
@@ -27,7 +27,6 @@ from rpp_control.harness import Harness
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import batching
 from rpp_msgs_py.bag import LOST_METADATA, read_metadata
-from rpp_msgs_py.dds import DomainLease
 from rpp_msgs_py.recorder_node import RecorderNode
 from rpp_msgs_py.topics import STREAM_QOS, WRENCH_QOS
 
@@ -82,14 +81,6 @@ def test_the_batch_topic_is_hidden_and_keeps_the_streams_qos_with_its_depth_in_b
                                                               DurabilityPolicy.TRANSIENT_LOCAL, 50)
     assert batching.batch_qos(STREAM_QOS, batch_size=300).depth == 4     # 1000 messages: 3.3 batches
     assert batching.batch_qos(STREAM_QOS, batch_size=3000).depth == 1
-
-
-@pytest.fixture
-def domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    with DomainLease() as domain_id:
-        yield domain_id
 
 
 class Graph:

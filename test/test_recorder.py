@@ -38,7 +38,7 @@ from std_msgs.msg import String
 from rpp_msgs_py import bag_info
 from rpp_msgs_py.bag import LOST_METADATA, BagWriter, qos_profile_to_dict, read_bag, read_metadata, recover
 from rpp_msgs_py.cdr import JointStateCodec, WrenchStampedCodec
-from rpp_msgs_py.dds import DomainLease, localhost_env
+from rpp_msgs_py.dds import localhost_env
 from rpp_msgs_py.idle import can_leave_idle
 from rpp_msgs_py.recorder_node import CLOSE_TRACEBACK_AFTER_S, RecorderNode, drain
 from rpp_msgs_py.topics import STREAM_QOS
@@ -69,15 +69,6 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float) -> bool:
             return False
         time.sleep(0.01)
     return True
-
-
-@pytest.fixture
-def domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
-    """A ROS domain of this test's own, with discovery on localhost only."""
-    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
-    with DomainLease() as domain_id:
-        yield domain_id
 
 
 class Publishers:

@@ -497,13 +497,18 @@ def test_exp1_is_reproduced_bit_for_bit_and_a_gain_change_shows_where_it_acts(
 
 
 def test_live_gain_change_and_law_switch_are_replayed_at_their_time(tmp_path: Path) -> None:
-    # Each change is made with the simulator paused: an in-process lockstep run goes on at
-    # thousands of steps a second while the parameter service answers, and could end first.
+    """A kp change and a law switch, each made with the simulator paused (where the pause lands:
+    an in-process lockstep run goes on at thousands of steps a second while a service answers),
+    are replayed where they were made: both are applied, the commands are reproduced, and
+    keeping the start-up kp differs from the first command after the kp change on."""
+    paused_at = []
     with Harness(workdir=tmp_path) as harness:
-        with harness.start(Scenario.load("exp1_joint_pd_step"), duration=0.5) as live:
+        with harness.start(Scenario.load("exp1_joint_pd_step"), duration=3.0) as live:
             for t, change in ((0.15, {"joint_pd.kp": [600.0, 380.0, 250.0]}), (0.3, {"controller": "inverse_dynamics"})):
                 live.spin_until_sim_time(t)
                 assert live.trigger("/rpp_sim/pause").success
+                live.spin_until(lambda: live.status["status"] == "paused")
+                paused_at.append(float(live.status["t"]))
                 assert live.set_parameters("rpp_controller", **change)[0].successful
                 assert live.trigger("/rpp_sim/resume").success
             bag = live.finish().bag
@@ -511,7 +516,8 @@ def test_live_gain_change_and_law_switch_are_replayed_at_their_time(tmp_path: Pa
     assert report.changes_applied == 2
     # Keeping the start-up kp through the live change: identical until the change took effect.
     kept = check_bag(bag, ["rpp_controller.joint_pd.kp=[400,380,250]"])
-    assert not kept.identical and 0.15 <= kept.first_difference_t < 0.5
+    print(f"paused at {paused_at}, first difference at {kept.first_difference_t}")
+    assert not kept.identical and paused_at[0] <= kept.first_difference_t <= paused_at[0] + 0.002
     assert kept.max_difference["d2"] == kept.max_difference["d3"] == 0.0 < kept.max_difference["theta1"]
 
 
