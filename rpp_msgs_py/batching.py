@@ -1,4 +1,4 @@
-"""The 1 kHz streams in batches, for the recorder: one DDS sample per ``BATCH_SIZE`` messages.
+"""The loop's streams in batches, for the recorder: one DDS sample per ``BATCH_SIZE`` messages.
 
 A recorder is a second reader of the loop's critical topics (``/joint_states``,
 ``/rpp/effort_command``, ``/rpp/contact_wrench``). Every sample it reads costs the loop:
@@ -10,18 +10,18 @@ every other topic of a run costs nothing measurable).
 So a node publishing such a stream through :class:`BatchedPublisher` publishes each message
 on its topic as before (what the controller, ``ros2 topic echo`` and ``ros2 bag record``
 read) and also keeps its CDR bytes, with the time it was published; every ``batch_size``
-messages, or at the first message ``FLUSH_PERIOD_S`` seconds after the oldest kept, it sends
-what it kept as one
-``std_msgs/msg/UInt8MultiArray`` on the hidden topic :func:`batch_topic` (``/rpp/_batch``
-+ the topic: ``ros2 topic list`` and ``ros2 bag record -a`` leave hidden topics out).
+messages, or at the first message ``FLUSH_PERIOD_S`` seconds after the oldest kept, it
+sends what it kept as one ``std_msgs/msg/UInt8MultiArray`` on the hidden topic
+:func:`batch_topic` (``/rpp/_batch`` + the topic: ``ros2 topic list`` and ``ros2 bag
+record -a`` leave hidden topics out).
 ``rpp_recorder`` reads the batch topic instead of the topic when every publisher of the
 topic batches it, and writes each message to the topic's channel, unchanged.
 
 Batches go out from ``publish``, right after a message: a node on a loop publishes after its
-step, in the step's slack, so that sending batches never delays a deadline (a timer firing
-at any time did: it doubled the late steps of a real-time run). A node timer only sends what
-waited more than ``STALE_AFTER_S`` (a stream that stopped, or one slower than 20 Hz); the end
-of a run calls :func:`flush_node`.
+step, in the step's slack, so that sending a batch does not land on a deadline as a timer
+firing at any time could (a real-time run's late steps did not measurably differ, in this
+machine's noise). A node timer only sends what waited more than ``STALE_AFTER_S`` (a stream
+that stopped, or one slower than 20 Hz); the end of a run calls :func:`flush_node`.
 
 The batch's ``data`` (``layout`` empty) is little-endian: ``uint64`` index of its first
 message in the stream (0, 1, 2, ... per publisher: a gap is a lost batch), then per message
