@@ -1,5 +1,9 @@
 """How well real time holds its deadlines, next to a lockstep run of the same scenario.
 
+First it measures the platform's floor (``--platform S``, default 10 s): how late a thread
+that only sleeps to absolute 1/dt deadlines wakes, as rpp_sim's loop sleeps between steps
+(:func:`wakeup_lateness`): no run of the stack can do better than that.
+
 One run on one machine runs the scenario (default ``exp1_joint_pd_step``) twice through
 :class:`rpp_control.harness.Harness` with each node its own process (``processes=True``:
 rpp_sim, rpp_controller, rpp_recorder), for ``--duration`` s of sim time (default 60):
@@ -31,9 +35,9 @@ fresh and stale command steps, late steps, missed deadlines and its step-period 
 side by side, and the realtime figures against the goal (fresh >= 99.9 %).
 
 Run: ``python bench/bench_realtime.py [--duration S] [--set node.param=value ...]
-[--controller-priority P] [--controller-slice S] [--no-lockstep]`` (``--set`` applies to both
-runs, e.g. ``rpp_sim.realtime.priority=50``; the controller has no such parameters, so the
-bench puts its process under SCHED_FIFO or gives it a fair-scheduler slice itself; about 2 min
+[--controller-priority P] [--controller-slice S] [--platform S] [--no-lockstep]`` (``--set`` applies to both
+runs, e.g. ``rpp_sim.realtime.priority=50``; ``--controller-priority`` puts the controller's
+process under SCHED_FIFO from outside, as its own ``realtime.priority`` does from inside; about 2 min
 at the default duration). An older simulator, which reports stale and safe-behaviour steps
 only, gets its fresh count derived from those. Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in a
 ROS domain leased by the harness. Timings are those of a shared machine: other work on it
@@ -60,6 +64,8 @@ SCENARIO = "exp1_joint_pd_step"
 GOAL_FRESH = 0.999
 #: A step more than this many dt behind its deadline is late (a whole dt: the deadline is missed).
 LATE_TOLERANCE = 0.2
+#: Wake-up lateness thresholds of the platform floor, in dt.
+WAKEUP_THRESHOLDS = (0.2, 0.5, 1.0)
 #: States used to place the deadline grid (t0) of a run seen from its bag.
 GRID_STATES = 100
 
@@ -138,6 +144,55 @@ def analyse(bag: Path, dt: float) -> dict[str, Any]:
             "latency_over_dt": float(np.mean(latency > dt)) if latency.size else math.nan,
             "periods_over_dt": float(np.mean(periods > dt)) if periods.size else math.nan,
             "span": float(publish[-1] - publish[0]) if n else math.nan}
+
+
+def wakeup_lateness(duration: float, dt: float, priority: int) -> dict[str, Any]:
+    """The platform's own floor: how late a thread that sleeps to absolute deadlines
+    t0 + k dt wakes (as rpp_sim's loop sleeps between steps: 1 ns timer slack, SCHED_FIFO at
+    ``priority`` if > 0), with nothing else of the stack running. Every run of the stack pays
+    at least this: a wake-up later than the poll window makes a step late, and one later than
+    the controller's slack makes it stale. Run it in a process of its own (it changes the
+    calling thread's scheduling). Lateness quantiles (s), counts, and ``refused`` (why the
+    priority was not applied, or '')."""
+    from rpp_sim.realtime import set_timer_slack
+
+    refused = ""
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            refused = f"SCHED_FIFO {priority} refused ({exc})"
+    set_timer_slack()
+    n = int(round(duration / dt))
+    lateness = np.empty(n)
+    t0 = time.monotonic() + dt
+    for k in range(n):
+        deadline = t0 + k * dt
+        remaining = deadline - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)
+        lateness[k] = time.monotonic() - deadline
+    return {"wakeups": n, "refused": refused, **_quantiles(lateness), "p999": float(np.percentile(lateness, 99.9)),
+            **{f"over_{f:g}_dt": int(np.sum(lateness > f * dt)) for f in WAKEUP_THRESHOLDS}}
+
+
+def _platform_floor(duration: float, dt: float, priority: int) -> dict[str, Any]:
+    """:func:`wakeup_lateness` in a child process (spawned: a clean interpreter)."""
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(wakeup_lateness, (duration, dt, priority))
+
+
+def platform_line(floor: dict[str, Any], dt: float, priority: int) -> str:
+    """One line saying how late the platform wakes a sleeping thread."""
+    counts = ", ".join(f"> {f:g} dt {_share(floor[f'over_{f:g}_dt'], floor['wakeups'])}" for f in WAKEUP_THRESHOLDS)
+    policy = f"SCHED_FIFO {priority}" if priority and not floor["refused"] else "normal policy"
+    if floor["refused"]:
+        policy += "; " + floor["refused"]
+    return (f"platform floor: a thread sleeping to 1/dt deadlines ({policy}) woke late by median "
+            f"{_ms(floor['median'])}, p99 {_ms(floor['p99'])}, p99.9 {_ms(floor['p999'])}, max {_ms(floor['max'])} ms; "
+            f"{counts} of {floor['wakeups']} wake-ups at dt = {_ms(dt)} ms")
 
 
 def fifo(pid: int, priority: int) -> str:
@@ -247,6 +302,12 @@ def table(runs: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def _sim_priority(overrides: list[str]) -> int:
+    """rpp_sim's realtime.priority as the runs get it (the last --set of it; 0 without)."""
+    values = [item.partition("=")[2] for item in overrides if item.partition("=")[0] == "rpp_sim.realtime.priority"]
+    return int(values[-1]) if values else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--duration", type=float, default=60.0, help="sim seconds of each run (default 60)")
@@ -254,8 +315,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="override a parameter of both runs (repeatable)")
     parser.add_argument("--no-lockstep", action="store_true", help="skip the lockstep run")
     parser.add_argument("--controller-priority", type=int, default=0, metavar="P",
-                        help="put the controller process under SCHED_FIFO at P (1-99; needs CAP_SYS_NICE), as "
-                        "'chrt -f -a -p P PID' would: rpp_controller has no such parameter yet")
+                        help="put the controller process under SCHED_FIFO at P (1-99; needs CAP_SYS_NICE) from "
+                        "outside, as 'chrt -f -a -p P PID' would (its own realtime.priority does it from inside)")
+    parser.add_argument("--platform", type=float, default=10.0, metavar="S",
+                        help="first measure the platform's floor for S s: how late a thread sleeping to 1/dt "
+                        "deadlines wakes, at rpp_sim's realtime.priority (default 10; 0: skip)")
     parser.add_argument("--controller-slice", type=float, default=0.0, metavar="S",
                         help="give the controller process's threads a fair-scheduler slice of S s (Linux >= 6.12, no "
                         "privilege), as rpp_sim's realtime.slice does for the simulator")
@@ -271,6 +335,12 @@ def main(argv: list[str] | None = None) -> int:
           f"; scenario {SCENARIO}, {args.duration:g} s per run" + (f", --set {' '.join(args.set)}" if args.set else "")
           + (f", controller under SCHED_FIFO {args.controller_priority}" if args.controller_priority else "")
           + (f", controller slice {1e3 * args.controller_slice:g} ms" if args.controller_slice else ""))
+    if args.platform > 0:
+        from rpp_control.scenario import Scenario
+
+        dt = float(Scenario.load(SCENARIO).with_overrides(args.set).parameters["rpp_sim"].get("dt", 1e-3))
+        priority = _sim_priority(args.set)
+        print(platform_line(_platform_floor(args.platform, dt, priority), dt, priority))
     runs = []
     for mode in ("realtime",) + (() if args.no_lockstep else ("lockstep",)):
         try:

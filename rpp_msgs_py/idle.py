@@ -30,8 +30,12 @@ import threading
 LAG_LIMIT_S = 0.1
 
 
-def _thread_ids() -> list[int]:
-    return [int(tid) for tid in os.listdir("/proc/self/task")]
+def thread_ids() -> list[int]:
+    """The ids of this process's threads (Linux: ``/proc/self/task``); [] where not known."""
+    try:
+        return [int(tid) for tid in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
 
 
 def can_leave_idle() -> bool:
@@ -69,7 +73,7 @@ class IdlePriority:
         if not can_leave_idle():
             return "SCHED_IDLE could not be undone by this process (that needs CAP_SYS_NICE or RLIMIT_NICE >= 20)"
         me = threading.get_native_id()
-        for tid in _thread_ids():
+        for tid in thread_ids():
             if tid != me:
                 try:
                     os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
@@ -92,7 +96,7 @@ class IdlePriority:
         if not self.active:
             return
         self.active = False
-        for tid in _thread_ids():
+        for tid in thread_ids():
             try:
                 if os.sched_getscheduler(tid) == os.SCHED_IDLE:
                     os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))

@@ -215,6 +215,8 @@ class RecorderNode(Node):
         # Per topic: the last publication sequence number taken, and the messages lost (skipped numbers).
         self._last_sequence: dict[str, int] = {}
         self._lost: dict[str, int] = {}
+        # Per topic that had several publishers: when it was seen with one again (None: not yet); see _count_lost.
+        self._counted_from: dict[str, int | None] = {}
         self._unrecordable: set[str] = set()
         self._last_log_time_ns = 0
         # Messages taken but not written yet: (log_time, order, topic, data, publish_time); see _write_held.
@@ -418,22 +420,37 @@ class RecorderNode(Node):
         with self._lock:
             return dict(self._lost)
 
-    def _count_lost(self, topic: str, sequences: list[Any]) -> None:
+    def _count_lost(self, topic: str, sequences: list[Any], published: list[int]) -> None:
         """Count the publication sequence numbers skipped between messages taken in a row: the
         messages the subscription's queue (SUBSCRIPTION_DEPTH) dropped when the recorder fell
-        behind, or the publisher's history did. Only while the topic has one publisher (the
-        numbers are per publisher, and a message does not say whose it is); a number that
-        goes back (a new publisher) starts over. A warning, at most once a second."""
+        behind, or the publisher's history did. The numbers are per publisher, and a message
+        does not say whose it is, so they count only while the topic has one publisher, and
+        once it had another, only from the first message published (``published``: times, ns)
+        after the recorder saw it alone again (those queued before may be the other's, their
+        numbers interleaved); a number that goes back (a new publisher) starts over. A warning,
+        at most once a second."""
         if not sequences or sequences[-1] is None:
             return
         last = self._last_sequence.get(topic)
-        lost = 0
-        if self._subscriptions_by_topic[topic].get_publisher_count() == 1:
-            for sequence in sequences:
-                if last is not None and sequence > last + 1:
-                    lost += sequence - last - 1
-                last = sequence
         self._last_sequence[topic] = sequences[-1]
+        if self._subscriptions_by_topic[topic].get_publisher_count() != 1:
+            self._counted_from[topic] = None
+            return
+        if topic in self._counted_from:        # it had another publisher: count what is surely this one's
+            since = self._counted_from[topic]
+            if since is None:
+                since = self._counted_from[topic] = time.time_ns()
+            start = next((i for i, p in enumerate(published) if p > since), None)
+            if start is None:
+                return
+            del self._counted_from[topic]
+            if start:
+                last, sequences = sequences[start - 1], sequences[start:]
+        lost = 0
+        for sequence in sequences:
+            if last is not None and sequence > last + 1:
+                lost += sequence - last - 1
+            last = sequence
         if lost:
             self._lost[topic] = self._lost.get(topic, 0) + lost
             self.get_logger().warning(
@@ -557,8 +574,8 @@ class RecorderNode(Node):
         with self._lock:
             if self._bag.closed:
                 return
-            self._hold(topic, data, info)
-            self._count_lost(topic, [info.get("publication_sequence_number")])
+            published = self._hold(topic, data, info)
+            self._count_lost(topic, [info.get("publication_sequence_number")], [published])
             self._take_queued(topic)
             self._write_held()
 
@@ -594,6 +611,7 @@ class RecorderNode(Node):
         # transient-local writer replays to a new reader): the idle-priority guard's measure.
         since, worst_lag = self._subscribed_ns[topic], 0
         sequences: list[Any] = []
+        publishes: list[int] = []
         with handle:
             take = handle.take_message
             while taken < SUBSCRIPTION_DEPTH:
@@ -607,20 +625,23 @@ class RecorderNode(Node):
                     worst_lag = received - published
                 held.append((received, next(order), topic, data, published))
                 sequences.append(info.get("publication_sequence_number"))
+                publishes.append(published)
                 taken += 1
         if worst_lag > self.worst_lag_ns:
             self.worst_lag_ns = worst_lag
-        self._count_lost(topic, sequences)
+        self._count_lost(topic, sequences, publishes)
         return taken
 
-    def _hold(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+    def _hold(self, topic: str, data: bytes, info: dict[str, Any]) -> int:
         """Hold one message for writing: log_time = its DDS receive time (Unix epoch ns),
-        publish_time = the sender's source timestamp (items 20-22). The caller holds the lock."""
+        publish_time = the sender's source timestamp (items 20-22), which it returns. The
+        caller holds the lock."""
         received = info.get("received_timestamp") or time.time_ns()
         published = info.get("source_timestamp") or received
         if published > self._subscribed_ns[topic]:
             self.worst_lag_ns = max(self.worst_lag_ns, received - published)
         self._held.append((received, next(self._order), topic, data, published))
+        return published
 
     def _take_batches(self, topic: str) -> int:
         """Take the batches queued for ``topic`` and hold their messages (see
@@ -654,7 +675,7 @@ class RecorderNode(Node):
         for published, message in entries:
             published = published or sent
             held.append((published, next(order), topic, message, published))
-        self._count_lost(topic, list(range(first, first + len(entries))))
+        self._count_lost(topic, list(range(first, first + len(entries))), [p for p, _ in entries])
         return len(entries)
 
     def _write_held(self, everything: bool = False) -> None:

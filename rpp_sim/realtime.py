@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from rpp_msgs_py.idle import thread_ids
+
 
 class StepTiming:
     """Real time: the absolute deadlines t0 + k dt (``time.monotonic`` seconds) and how the
@@ -101,14 +103,6 @@ def parse_cpus(text: str) -> set[int]:
     return cpus
 
 
-def _threads() -> list[int]:
-    """The ids of this process's threads (Linux), else just the process."""
-    try:
-        return [int(tid) for tid in os.listdir("/proc/self/task")]
-    except OSError:
-        return [0]
-
-
 #: sched_setattr(2) and sched_getattr(2) by machine (not in Python's os module).
 _SCHED_ATTR_SYSCALLS = {"x86_64": (314, 315), "aarch64": (274, 275)}
 _SCHED_ATTR = struct.Struct("IIQiIQQQII")     # struct sched_attr (size 56), SCHED_ATTR_SIZE_VER1
@@ -146,7 +140,7 @@ def apply_process_placement(cpus: str, priority: int, nice: int, slice_s: float 
     ``slice_s`` (:func:`set_fair_slice`; 0: unchanged). What could not be applied comes back
     as warnings (e.g. no CAP_SYS_NICE); the rest is applied regardless."""
     warnings: list[str] = []
-    threads = _threads()
+    threads = thread_ids() or [0]       # [0]: this thread, where threads are not listed
     wanted = parse_cpus(cpus)
     if wanted:
         try:
@@ -211,6 +205,14 @@ def apply_placement(values: Any) -> list[str]:
     """:func:`apply_process_placement` with a node's :func:`placement_specs` values; the warnings."""
     return apply_process_placement(values["realtime.cpus"], values["realtime.priority"], values["realtime.nice"],
                                    values["realtime.slice"])
+
+
+def under_realtime_policy() -> bool:
+    """Whether this thread runs under SCHED_FIFO or SCHED_RR (Linux; False elsewhere)."""
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (OSError, AttributeError):
+        return False
 
 
 def set_timer_slack(ns: int = 1) -> None:

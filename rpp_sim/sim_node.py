@@ -99,6 +99,7 @@ if __name__ == "__main__":          # before the imports below (seconds on a loa
     catch_early_signals()
 
 import json
+import os
 import time
 import traceback
 from typing import Any, Callable, Mapping
@@ -119,7 +120,8 @@ from rpp_msgs_py.stopping import StopRequest, run_node
 from rpp_msgs_py.params import ParameterTable, ParamSpec, float_spec, floats_spec
 
 from .model import ROBOTS, ArmModel, RppModel, load_model
-from .realtime import StepTiming, apply_placement, parse_cpus, placement_specs, set_timer_slack
+from .realtime import (StepTiming, apply_placement, parse_cpus, placement_specs, set_timer_slack,
+                       under_realtime_policy)
 from .simulator import DivergenceError, Disturbance, SimConfig, Simulation, Wall, effort_limits
 
 MODES = ("lockstep", "realtime")
@@ -353,6 +355,7 @@ class SimNode(Node):
         # Real time spun by another executor: a dt timer, re-armed at t0 (main() uses its deadline loop instead).
         self._step_timer = (self.create_timer(v["dt"], self._guarded("the real-time step timer", self._on_step_timer))
                             if self.mode == "realtime" else None)
+        self.poll_yields = False       # see use_deadline_loop
         self._report()
 
     # --- parameters ----------------------------------------------------------
@@ -647,9 +650,12 @@ class SimNode(Node):
             self._last_command, self._last_command_ns, self._last_command_wall = tau, stamp_ns, time.monotonic()
 
     # --- real time -----------------------------------------------------------
-    def use_deadline_loop(self) -> None:
+    def use_deadline_loop(self, poll_yields: bool = False) -> None:
         """The process's loop (:func:`main`) steps this node at its deadlines and runs its periodic
-        work (:meth:`run_housekeeping`): no step timer, no periodic timers."""
+        work (:meth:`run_housekeeping`): no step timer, no periodic timers. ``poll_yields``: the
+        poll before each deadline yields the CPU after each turn (under SCHED_FIFO, where a woken
+        thread of the same priority, the middleware's bringing the command, waits for that)."""
+        self.poll_yields = poll_yields
         for timer in self._housekeeping_timers + ([self._step_timer] if self._step_timer is not None else []):
             self.destroy_timer(timer)
         self._housekeeping_timers, self._step_timer = [], None
@@ -856,6 +862,8 @@ def _realtime_turn(node: SimNode, executor: StreamExecutor, stop: StopRequest) -
             break
         if not node.command_in_hand():
             executor.spin_once(timeout_sec=0)
+        if node.poll_yields:
+            os.sched_yield()
     if not stop.requested and node.next_deadline() == deadline:   # still running (no pause, reset meanwhile)
         node.step_at_deadline(clock())
         node.run_housekeeping(clock())      # the slack right after the step
@@ -884,7 +892,7 @@ def _prepare_realtime(node: SimNode) -> None:
     for warning in apply_placement(v):
         node.get_logger().warning(warning + "; the run goes on without it")
     set_timer_slack()
-    node.use_deadline_loop()
+    node.use_deadline_loop(poll_yields=under_realtime_policy())
 
 
 def _make_executor(node: SimNode) -> StreamExecutor:

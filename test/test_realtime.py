@@ -27,7 +27,7 @@ from std_msgs.msg import String
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics
 from rpp_msgs_py.dds import localhost_env
-from rpp_sim.realtime import StepTiming, apply_process_placement, parse_cpus
+from rpp_sim.realtime import StepTiming, apply_process_placement, parse_cpus, under_realtime_policy
 from rpp_sim.sim_node import SimNode
 from test_nodes import _spin
 from test_sim_hardening import Peer, _close, _gravity
@@ -113,6 +113,33 @@ def test_without_cap_sys_nice_priority_and_nice_only_warn():
     warnings, policy = json.loads(done.stdout.strip().splitlines()[-1])
     assert policy == os.SCHED_OTHER and len(warnings) == 2, warnings
     assert "realtime.nice" in warnings[0] and "realtime.priority" in warnings[1] and "CAP_SYS_NICE" in warnings[1]
+
+
+def test_the_deadline_poll_yields_only_under_a_realtime_policy():
+    """rpp_sim's poll before a deadline yields the CPU after each turn under SCHED_FIFO only
+    (a woken middleware thread of the same priority waits for that; the fair scheduler
+    preempts the poller for it anyway): the check, in a thread of its own."""
+    import threading
+
+    seen: list[tuple[bool, bool]] = []
+
+    def probe() -> None:
+        normal = under_realtime_policy()
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        except OSError:
+            seen.append((normal, False))
+            return
+        seen.append((normal, under_realtime_policy()))
+
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join()
+    normal, fifo = seen[0]
+    assert normal is False and under_realtime_policy() is False
+    if not fifo:
+        pytest.skip("SCHED_FIFO refused here (no CAP_SYS_NICE)")
+    assert fifo is True
 
 
 @pytest.mark.parametrize("override, why", [

@@ -580,6 +580,52 @@ def test_bag_writer_keeps_no_python_state_per_message(tmp_path: Path) -> None:
     assert grown < 20 * 1024, f"{grown} bytes more after 60000 messages in 20 chunks"
 
 
+def test_a_second_publisher_that_leaves_with_messages_queued_is_no_loss(
+    domain: int, publishers: Publishers, tmp_path: Path
+) -> None:
+    """Two publishers of /joint_states, their messages queued interleaved (sequence numbers
+    1, 2, ... of the one between 101, 102, ... of the other), the second leaves before the
+    recorder takes them: the jumps between the two publishers' numbers are no loss. Every
+    message is in the bag, and a real loss afterwards is still counted."""
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    recorder = RecorderNode(context=context, parameter_overrides=[
+        Parameter("output", value=str(tmp_path / "two.mcap")), Parameter("topics", value=list(TEST_TOPICS)),
+        Parameter("record_parameters", value=False)])
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder)
+    second = rclpy.create_node("rpp_test_second_publisher", context=publishers.context)
+    other = second.create_publisher(JointState, "/joint_states", QoSProfile(depth=1000,
+                                                                            reliability=ReliabilityPolicy.RELIABLE))
+
+    def spin() -> None:
+        executor.spin_once(timeout_sec=0.01)
+
+    try:
+        assert wait_until(lambda: (spin(), publishers.joint_states.get_subscription_count() > 0
+                                   and other.get_subscription_count() > 0)[1], 10.0)
+        publishers.publish(range(100), period_s=0.0)
+        assert wait_until(lambda: (spin(), recorder.message_counts().get("/joint_states", 0) == 100)[1], 10.0)
+        for i in range(100, 300):                      # queued, nothing taken meanwhile
+            (publishers.joint_states if i % 2 else other).publish(joint_state(i))
+        assert publishers.joint_states.wait_for_all_acked(Duration(seconds=5))
+        assert other.wait_for_all_acked(Duration(seconds=5))
+        second.destroy_node()
+        assert wait_until(lambda: recorder.count_publishers("/joint_states") == 1, 10.0)
+        recorder.take_all()
+        assert recorder.message_counts()["/joint_states"] == 300
+        assert recorder.lost_counts() == {}
+        publishers.publish(range(300, 1800), period_s=0.0)     # now a real loss: a burst beyond the queue
+        publishers.wait_acked()
+        recorder.take_all()
+        recorded = recorder.message_counts()["/joint_states"]
+        assert recorded < 1800 and recorder.lost_counts() == {"/joint_states": 1800 - recorded}
+    finally:
+        executor.shutdown()
+        recorder.destroy_node()
+        context.try_shutdown()
+
+
 def test_a_run_whose_recorder_lost_messages_says_so_in_its_warnings(rpp_harness) -> None:
     """In-process, the recorder is spun by the harness: a burst of 1500 outer-loop references
     (a topic of the run nothing else publishes here) published without spinning overflows its
