@@ -172,6 +172,11 @@ class BatchedPublisher:
             return True
         return False
 
+    @property
+    def waiting_since_ns(self) -> int | None:
+        """When the oldest message waiting for its batch was published (ns), None if none waits."""
+        return self._entries[0][0] if self._entries else None
+
     def close(self, timeout_s: float = 0.5) -> None:
         """Before the node goes: send what is kept and give the readers up to ``timeout_s``
         to acknowledge that batch (reliable ones)."""
@@ -197,7 +202,8 @@ def flush_node(node: Any, older_than_s: float = 0.0) -> None:
     waited longer."""
     oldest = time.time_ns() - int(older_than_s * 1e9)
     for publisher in _BY_NODE.get(node, ()):
-        if publisher._entries and publisher._entries[0][0] <= oldest:
+        since = publisher.waiting_since_ns
+        if since is not None and since <= oldest:
             publisher.flush()
 
 

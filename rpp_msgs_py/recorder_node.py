@@ -672,10 +672,10 @@ class RecorderNode(Node):
         if sent > self._subscribed_ns[topic]:
             self.worst_lag_ns = max(self.worst_lag_ns, received - sent)
         held, order = self._held, self._order
-        for published, message in entries:
-            published = published or sent
+        publishes = [published or sent for published, _ in entries]
+        for published, (_, message) in zip(publishes, entries):
             held.append((published, next(order), topic, message, published))
-        self._count_lost(topic, list(range(first, first + len(entries))), [p for p, _ in entries])
+        self._count_lost(topic, list(range(first, first + len(entries))), publishes)
         return len(entries)
 
     def _write_held(self, everything: bool = False) -> None:
