@@ -876,15 +876,20 @@ class LiveRun:
                            + (f"; its last output (thread tracebacks after 12 s):\n{said}" if said else ""))
 
     def close(self) -> None:
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        # The recorder stops last: the other nodes send the messages still waiting for their
+        # batch (rpp_msgs_py.batching) as they stop, e.g. the states before a node died.
+        others = [proc for name, proc in self.procs.items() if name != "rpp_recorder"]
+        recorder = [proc for name, proc in self.procs.items() if name == "rpp_recorder"]
+        for group in (others, recorder):
+            for proc in group:
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGINT)
+            for proc in group:
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
         for name in reversed(START_ORDER):
             node = self.nodes.pop(name, None)
             if node is not None:
