@@ -131,6 +131,10 @@ DIAGNOSTIC_NAME, HARDWARE_ID = "rpp_sim: simulation", "rpp"
 #: Wall seconds between two looks at the graph for another simulator; it must be seen on
 #: two looks in a row (a node that is going away leaves the graph a little later).
 GRAPH_CHECK_PERIOD = 0.25
+#: The node name DDS gives an endpoint whose node is not discovered yet; such a publisher
+#: is waited for up to NODE_NAME_WAIT wall seconds so that the failure can name it.
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"
+NODE_NAME_WAIT = 2.0
 
 
 def parameter_specs() -> list[ParamSpec]:
@@ -335,6 +339,7 @@ class SimNode(Node):
         self._running_wall = 0.0         # wall seconds spent running, up to _running_since
         self._running_since: float | None = None
         self._others = ""                # another simulator seen at the last graph check ('' : none)
+        self._unnamed_since: float | None = None  # since when another simulator's node name is unknown
         self._graph_check_due = 0.0
         self._start_after: float | None = None    # ready: start once the graph was looked at again
         self._unexpected_logged = False
@@ -742,14 +747,20 @@ class SimNode(Node):
 
     def _check_graph(self) -> bool:
         """Look for another simulator (every GRAPH_CHECK_PERIOD); True once it is seen on
-        two looks in a row, and the run failed."""
+        two looks in a row, with its node name known or unknown for NODE_NAME_WAIT, and the
+        run failed."""
         now = time.monotonic()
         if now < self._graph_check_due:
             return False
         self._graph_check_due = now + GRAPH_CHECK_PERIOD
         others, seen_before = self._other_simulators(), self._others
         self._others = others
-        if not (others and seen_before):
+        if UNKNOWN_NODE_NAME not in others:
+            self._unnamed_since = None
+        elif self._unnamed_since is None:
+            self._unnamed_since = now
+        if not (others and seen_before) or (self._unnamed_since is not None
+                                            and now - self._unnamed_since < NODE_NAME_WAIT):
             return False
         what = f"another simulator on this ROS domain publishes {topics.JOINT_STATES} or {topics.SIM_STATUS}: {others}"
         if self._started:

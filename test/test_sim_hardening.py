@@ -30,7 +30,7 @@ from rpp_msgs_py import convert, topics
 from rpp_msgs_py.dds import localhost_env
 from rpp_sim.description import RppParameters, config_dir
 from rpp_sim.model import RppModel, load_model
-from rpp_sim.sim_node import DIAGNOSTIC_NAME, HARDWARE_ID, SimNode
+from rpp_sim.sim_node import DIAGNOSTIC_NAME, HARDWARE_ID, UNKNOWN_NODE_NAME, SimNode
 from rpp_sim.simulator import (DIVERGENCE_VELOCITY_FACTOR, DivergenceError, SimConfig, Simulation, effort_limits,
                                velocity_limits)
 from test_nodes import _spin
@@ -376,6 +376,30 @@ def test_a_second_simulator_process_of_the_same_name_is_refused(ros_context):
         if proc is not None and proc.poll() is None:
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=10)
+        _close(executor, sim, peer.node)
+
+
+def test_another_simulator_whose_node_is_not_discovered_yet_is_named_once_it_is(ros_context):
+    """DDS can show a publisher before its node's name (``_NODE_NAME_UNKNOWN_``); the failure
+    waits for the name (up to NODE_NAME_WAIT) instead of reporting the placeholder."""
+    context, _ = ros_context
+    sim, peer, executor = _graph(context, [Parameter("duration", value=60.0)], _gravity)
+    looks: list[str] = []
+    unnamed = f"_NODE_NAMESPACE_UNKNOWN_/{UNKNOWN_NODE_NAME}"
+
+    def discovered_late() -> str:
+        looks.append(unnamed if len(looks) < 4 else "/other_sim")
+        return looks[-1]
+
+    try:
+        _spin(executor, lambda: len(peer.states) >= 50)
+        sim._other_simulators = discovered_late     # what the graph shows, as a late discovery does
+        _spin(executor, lambda: sim.finished, timeout=10.0)
+        assert sim.status == "failed" and sim.reason.endswith(
+            "publishes /joint_states or /rpp/sim/status: /other_sim; stopping, since a controller would answer both "
+            "(one simulator per domain)"), sim.reason
+        assert looks == [unnamed] * 4 + ["/other_sim"], looks
+    finally:
         _close(executor, sim, peer.node)
 
 
