@@ -841,16 +841,11 @@ class LiveRun:
         if self.processes:
             self._wait_recorder_drained()
         else:
-            from rpp_msgs_py.recorder_node import drain
-
             recorder = self.nodes["rpp_recorder"]
             deadline = time.monotonic() + 10.0
             while recorder.message_counts().get(topics.JOINT_STATES, 0) < steps and time.monotonic() < deadline:
                 self.executor.spin_once(timeout_sec=0.01)
-            for node in self.nodes.values():      # e.g. the last commands, still waiting for their batch
-                batching.flush_node(node)
-            drain(self.executor, recorder)        # and e.g. the controller's last error, after the last command
-        self.close()
+        self.close()       # in-process: the recorder takes the batches still waiting first
         try:
             lost = read_metadata(self.bag).get(LOST_METADATA, {})
         except BagError:
@@ -890,10 +885,16 @@ class LiveRun:
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait()
+        # In process likewise (the recorder is last in reversed START_ORDER): each node sends what
+        # waits for its batch as it is destroyed, and the recorder takes it before it closes.
         for name in reversed(START_ORDER):
             node = self.nodes.pop(name, None)
             if node is not None:
                 if name == "rpp_recorder":
+                    if self.harness.context.ok():
+                        from rpp_msgs_py.recorder_node import drain
+
+                        drain(self.executor, node)    # e.g. the controller's last error, after the last command
                     node.close()
                 self.executor.remove_node(node)
                 node.destroy_node()

@@ -23,7 +23,7 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
 
-from rpp_control.harness import Harness
+from rpp_control.harness import Harness, RunError
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import batching
 from rpp_msgs_py.bag import LOST_METADATA, read_metadata
@@ -251,3 +251,21 @@ def test_in_a_run_the_recorder_reads_every_stream_from_its_batches_and_misses_no
     assert {t: counts[t] for t in STREAMS[3:]} == dict.fromkeys(STREAMS[3:], 31)
     assert result.warnings == []
     assert LOST_METADATA not in read_metadata(result.bag)
+
+
+def test_an_in_process_run_that_times_out_keeps_the_states_still_waiting_for_their_batch(
+    rpp_harness: Harness, tmp_path: Path
+) -> None:
+    """A run that fails while the simulator steps (here: its wall-time bound) is closed node by
+    node, the recorder last: the bag holds every state the simulator published, the last batch's
+    too (each node sends what waits for its batch as it goes, and the recorder takes it first)."""
+    live = rpp_harness.start(Scenario.load("exp1_joint_pd_step"), duration=60.0, timeout=1.5,
+                             bag=tmp_path / "timed_out.mcap")
+    with live:
+        sim = live.nodes["rpp_sim"]
+        with pytest.raises(RunError, match="did not finish within 1.5 s"):
+            live.finish()
+    with open(live.bag, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    counts = {summary.channels[c].topic: n for c, n in summary.statistics.channel_message_counts.items()}
+    assert sim.sim.step_count > 100 and counts["/joint_states"] == sim.sim.step_count + 1, (counts, sim.sim.step_count)
