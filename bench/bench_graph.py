@@ -26,7 +26,9 @@ and b/a against the goal b/a >= 0.6. Next to (b):
 - (b) without the recorder (rpp_sim + rpp_controller only), and the recorder's share of
   the loop, 1 - (b) / that, against the goal <= 10 %, both from the simulator's own
   ``real_time_factor`` (its final status: steps over its stepping wall time), the one
-  measure both runs have; and (b) with the recorder's ``idle_priority`` true (its middleware
+  measure both runs have; the share is the median over pairs of runs made one after the
+  other (the 3 rounds and ``--share-pairs`` more), as the machine's speed drifts between
+  rounds and a best of 3 compares runs of different spells; and (b) with the recorder's ``idle_priority`` true (its middleware
   threads under SCHED_IDLE, :mod:`rpp_msgs_py.idle`);
 - (b) under load: the same run with :data:`COMPETITORS` CPU-bound processes
   (``python -c 'while True: pass'``, started before the run and killed after it) competing
@@ -661,6 +663,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-profile", action="store_true", help="skip the profile hint even below the goal")
     parser.add_argument("--profile", action="store_true", help="print the profile hint even above the goal")
     parser.add_argument("--no-load", action="store_true", help="leave out the runs of (b) under load")
+    parser.add_argument("--share-pairs", type=int, default=3, metavar="N",
+                        help="pairs of (b) with and without the recorder run after the others, for the recorder's "
+                             f"share (the median over these and the first {REPEATS} pairs)")
     parser.add_argument("--role", choices=("echo", "ping"), help=argparse.SUPPRESS)
     parser.add_argument("--style", choices=STYLES, default="executor", help=argparse.SUPPRESS)
     parser.add_argument("--shape", choices=SHAPES, default="bare", help=argparse.SUPPRESS)
@@ -672,6 +677,8 @@ def main(argv: list[str] | None = None) -> int:
         return role_ping(args.style, args.shape, args.steps, args.min_readers)
     if args.steps < 100:
         parser.error("--steps must be >= 100")
+    if args.share_pairs < 0:
+        parser.error("--share-pairs must be >= 0")
 
     import pinocchio
     import rclpy  # noqa: F401  - fail early if ROS is missing
@@ -691,6 +698,10 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_load:
             for label, overrides in LOADED_VARIANTS:
                 loaded_runs[label].append(lockstep_rate(args.steps, overrides, competitors=COMPETITORS, strict=False))
+    share_runs, share_bare = list(lockstep_runs), list(bare_runs)
+    for _ in range(args.share_pairs):   # more pairs for the recorder's share, (b) with and without it
+        share_runs.append(lockstep_rate(args.steps))
+        share_bare.append(lockstep_rate_without_recorder(args.steps))
     a = max(runs)
     print(f"(a) bare rclpy ping-pong, 2 processes, JointState <-> JointState, STREAM_QOS: "
           f"{a:9.0f} round trips/s  ({1e6 / a:7.1f} us each; best of {REPEATS}: "
@@ -712,7 +723,7 @@ def main(argv: list[str] | None = None) -> int:
     verdict = "meets" if ratio >= GOAL_RATIO else "BELOW"
     print(f"b/a = {ratio:.3f}   (goal b/a >= {GOAL_RATIO}: {verdict} the goal);  c/b = {c / b['publish_rate']:.1f}")
     without = max(r["sim_rate"] for r in bare_runs)
-    print_recorder_share(lockstep_runs, bare_runs, idle_runs)
+    print_recorder_share(share_runs, share_bare, idle_runs)
     if not args.no_load:
         print_loaded(lockstep_runs, loaded_runs)
 
@@ -738,14 +749,19 @@ def _listing(runs: list[dict[str, Any]], key: str = "sim_rate") -> str:
 def print_recorder_share(with_recorder: list[dict[str, Any]], without: list[dict[str, float]],
                          idle_priority: list[dict[str, Any]]) -> None:
     """(b) with and without the recorder, by the simulator's own rate, and the recorder's share;
-    next to it the recorder with ``idle_priority`` true (its middleware threads under SCHED_IDLE)."""
+    next to it the recorder with ``idle_priority`` true (its middleware threads under SCHED_IDLE).
+    The verdict takes the median of the shares of runs made one after the other (a pair), since
+    this machine's speed drifts between rounds; best of each and the medians are printed too."""
     rec, bare, idle = _best(with_recorder), _best(without), _best(idle_priority)
-    share = 1.0 - rec / bare
+    pairs = sorted(1.0 - r["sim_rate"] / b["sim_rate"] for r, b in zip(with_recorder, without))
+    share = float(np.median(pairs))
     verdict = "meets" if share <= GOAL_RECORDER_SHARE else "ABOVE"
     print(f"(b) by the simulator's own real_time_factor: with recorder {rec:.0f} steps/s ({_listing(with_recorder)}), "
           f"rpp_sim + rpp_controller only {bare:.0f} steps/s ({_listing(without)}); best of {len(without)} each")
-    print(f"    recorder share 1 - with/without = {share * 100:.1f} %   (goal <= {GOAL_RECORDER_SHARE * 100:.0f} %: "
-          f"{verdict} the goal); by the medians {(1.0 - _median(with_recorder) / _median(without)) * 100:.1f} %")
+    print(f"    recorder share 1 - with/without = {share * 100:.1f} %, the median of {len(pairs)} pairs run one after "
+          f"the other ({', '.join(f'{p * 100:.1f}' for p in pairs)} %; goal <= {GOAL_RECORDER_SHARE * 100:.0f} %: "
+          f"{verdict} the goal); best of each {(1.0 - rec / bare) * 100:.1f} %, by the medians "
+          f"{(1.0 - _median(with_recorder) / _median(without)) * 100:.1f} %")
     print(f"    with the recorder's idle_priority true: {idle:.0f} steps/s ({_listing(idle_priority)}), "
           f"share {(1.0 - idle / bare) * 100:.1f} %, by the medians "
           f"{(1.0 - _median(idle_priority) / _median(without)) * 100:.1f} %")
