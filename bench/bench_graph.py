@@ -28,8 +28,8 @@ and b/a against the goal b/a >= 0.6. Next to (b):
   ``real_time_factor`` (its final status: steps over its stepping wall time), the one
   measure both runs have; the share is the median over pairs of runs made one after the
   other (the 3 rounds and ``--share-pairs`` more), as the machine's speed drifts between
-  rounds and a best of 3 compares runs of different spells; and (b) with the recorder's ``idle_priority`` true (its middleware
-  threads under SCHED_IDLE, :mod:`rpp_msgs_py.idle`);
+  rounds and a best of 3 compares runs of different spells; and (b) with the recorder's
+  ``idle_priority`` true (its middleware threads under SCHED_IDLE, :mod:`rpp_msgs_py.idle`);
 - (b) under load: the same run with :data:`COMPETITORS` CPU-bound processes
   (``python -c 'while True: pass'``, started before the run and killed after it) competing
   for the CPUs, with the nodes' default ``busy_wait`` and with ``busy_wait = 0``, and the
