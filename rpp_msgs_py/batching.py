@@ -138,10 +138,14 @@ class BatchedPublisher:
             BATCH_TYPE, batch_topic(topic), batch_qos(qos, batch_size),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
         self.publisher = stream_publisher(node, msg_type, topic, qos)
-        # A volatile batch nobody reads is dropped unsent, as DDS would drop it.
+        # A volatile batch nobody reads is dropped unsent, as DDS would drop it; but until its
+        # first reader matched, the latest ``qos.depth`` messages wait for it (see flush).
         self._keeps_history = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        self._unread_limit = qos.depth
+        self.was_read = False
         self._entries: list[tuple[int, bytes]] = []
-        self.next_index = 0
+        self._flush_at_len, self._flush_at_ns = batch_size, 0
+        self.next_index = 0     # the stream index of the first message in _entries
         if node not in _BY_NODE:     # one timer per node, for all its batched publishers
             _BY_NODE[node] = []
             node.create_timer(FLUSH_PERIOD_S, lambda: flush_node(node, STALE_AFTER_S))
@@ -155,21 +159,33 @@ class BatchedPublisher:
         now = time.time_ns()
         self.publisher.publish(data)
         entries = self._entries
+        if not entries:
+            self._flush_at_ns = now + FLUSH_PERIOD_NS
         entries.append((now, data))
-        if len(entries) >= self.batch_size or now - entries[0][0] >= FLUSH_PERIOD_NS:
+        if len(entries) >= self._flush_at_len or now >= self._flush_at_ns:
             self.flush()
 
     def flush(self) -> bool:
-        """Send the messages kept so far as one batch; whether a batch went out (none: no
-        message kept, or nobody to send a volatile batch to)."""
+        """Send the messages kept so far as one batch; whether a batch went out. None goes out
+        when no message is kept, or when nobody reads a volatile stream's batches: the messages
+        are dropped, as DDS drops a volatile sample, except before the first reader matched,
+        when the latest ``qos.depth`` wait for it: a recorder subscribes before a run starts, but
+        on a loaded machine this writer may match it only after the run's first messages."""
         entries = self._entries
         if not entries:
             return False
-        self._entries = []
-        first, self.next_index = self.next_index, self.next_index + len(entries)
         if self._keeps_history or self.batch_publisher.get_subscription_count() > 0:
+            self.was_read = True
+            self._entries, self._flush_at_len = [], self.batch_size
+            first, self.next_index = self.next_index, self.next_index + len(entries)
             self.batch_publisher.publish(encode(first, entries))
             return True
+        dropped = len(entries) if self.was_read else max(0, len(entries) - self._unread_limit)
+        if dropped:
+            del entries[:dropped]
+            self.next_index += dropped
+        self._flush_at_len = len(entries) + self.batch_size
+        self._flush_at_ns = time.time_ns() + FLUSH_PERIOD_NS
         return False
 
     @property

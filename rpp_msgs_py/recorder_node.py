@@ -37,7 +37,6 @@ from __future__ import annotations
 import bisect
 import faulthandler
 import itertools
-import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -74,6 +73,7 @@ from rpp_msgs_py.bag import (
 from rpp_msgs_py import batching, idle
 from rpp_msgs_py.dds import configure_middleware
 from rpp_msgs_py.params import refuse_unknown_parameters
+from rpp_msgs_py.stopping import StopRequest
 
 NODE_NAME = "rpp_recorder"
 #: Subscription queue depth: > 1 s of a 1 kHz topic, so a slow callback drops nothing.
@@ -749,12 +749,12 @@ def main(args: list[str] | None = None) -> None:
     """Entry point of ``rpp_recorder``: record until SIGINT or SIGTERM, then drain
     the subscriptions and close the file."""
     configure_middleware()
-    # Our own handlers: both signals only ask the loop to stop, so the file is
-    # completed here rather than by an exception at an arbitrary point.
+    # Our own handlers: both signals only set a flag the loop looks at, so the file is
+    # completed here rather than by an exception at an arbitrary point. Not a
+    # threading.Event: its set() takes the lock its wait() holds now and then, and a
+    # signal landing then deadlocked the recorder on that lock, forever.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = StopRequest()
     recorder = RecorderNode()
     executor = SingleThreadedExecutor()
     executor.add_node(recorder)
@@ -769,7 +769,7 @@ def main(args: list[str] | None = None) -> None:
         # services once. At 1 kHz this costs the recorder ~100 wake-ups and 20 executor
         # turns a second instead of thousands.
         next_turn = 0.0
-        while not stop.is_set():
+        while not stop.requested:
             recorder.take_all()
             starving = priority.observe_lag(recorder.worst_lag_ns)
             if starving:
@@ -779,7 +779,7 @@ def main(args: list[str] | None = None) -> None:
             if now >= next_turn:
                 next_turn = now + STANDARD_TURN_PERIOD_S
                 executor.spin_once(timeout_sec=0.0)
-            stop.wait(POLL_PERIOD_S)
+            time.sleep(POLL_PERIOD_S)
         # Should the close hang anyway, the threads' tracebacks go to stderr (the harness shows
         # a node's last output when it gives up on it).
         faulthandler.dump_traceback_later(CLOSE_TRACEBACK_AFTER_S, exit=False)
@@ -794,6 +794,7 @@ def main(args: list[str] | None = None) -> None:
         executor.shutdown()
         recorder.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
 
 
 if __name__ == "__main__":

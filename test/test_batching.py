@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
@@ -162,6 +162,38 @@ def test_the_recorder_reads_a_batched_stream_from_its_batches_and_records_every_
     assert all(a.publish_time <= b.publish_time for a, b in zip(batched, batched[1:]))
     assert all(r.log_time == r.publish_time for r in batched), "the time it was published, not its batch's"
     assert all(r.publish_time < r.log_time for r in records[1000:]), "read from the topic: the receive time"
+
+
+def test_a_stream_that_starts_before_its_batch_reader_matched_keeps_its_latest_messages_for_it(
+    domain: int, tmp_path: Path
+) -> None:
+    """300 joint states published before the recorder's batch subscription matched (a run's
+    first commands, on a loaded machine): the publisher keeps the latest 200, its history
+    depth, for the first reader instead of dropping them; then 10 more. The bag has messages
+    100-309, and nothing counted lost (the recorder did not see the stream start)."""
+    output = tmp_path / "late_match.mcap"
+    graph = Graph(domain, output)
+    try:
+        qos = QoSProfile(history=STREAM_QOS.history, depth=200, reliability=STREAM_QOS.reliability,
+                         durability=STREAM_QOS.durability)
+        publisher = batching.BatchedPublisher(graph.node, JointState, TOPIC, qos)
+        for i in range(300):
+            publisher.publish(serialize_message(joint_state(i)))
+        assert publisher.batch_publisher.get_subscription_count() == 0, "published before any reader matched"
+        assert (publisher.next_index, publisher.waiting_since_ns is not None) == (100, True)
+        assert graph.spin_until(lambda: publisher.batch_publisher.get_subscription_count() == 1)
+        for i in range(300, 310):
+            publisher.publish(serialize_message(joint_state(i)))
+        publisher.close()
+        assert graph.spin_until(lambda: graph.recorded() == 210)
+        time.sleep(0.1)
+        graph.recorder.take_all()
+        assert graph.recorded() == 210 and graph.recorder.lost_counts() == {}
+        graph.recorder.close()
+        contents = check_bag(output, {TOPIC: TopicSpec("sensor_msgs/msg/JointState")})
+    finally:
+        graph.close()
+    assert [r.message for r in contents.messages[TOPIC]] == [joint_state(i) for i in range(100, 310)]
 
 
 def test_the_recorder_counts_a_lost_batchs_messages_and_skips_a_malformed_batch(
