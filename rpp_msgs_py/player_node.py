@@ -62,7 +62,6 @@ import array
 import math
 import queue
 import re
-import signal
 import sys
 import threading
 import time
@@ -83,6 +82,7 @@ from std_srvs.srv import Trigger
 
 from .bag import BagError, iter_bag_messages, message_class, open_summary
 from .dds import configure_middleware
+from .stopping import StopRequest
 
 NODE_NAME = "rpp_player"
 #: What ``rpp replay --help`` says the command does.
@@ -648,22 +648,23 @@ def run(args: argparse.Namespace) -> int:
     context = rclpy.context.Context()
     rclpy.init(args=["rpp_replay", *args.ros_args], context=context,
                signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    if main_thread:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: stop.set())
+    # A flag, not a threading.Event: a second signal landing in the first one's Event.set()
+    # would take the lock that set() holds, and deadlock.
+    stop = StopRequest() if main_thread else None
     try:
         player = PlayerNode(args.bag, options, node_name=args.node_name, context=context)
     except (BagError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)
         context.try_shutdown()
+        if stop is not None:
+            stop.restore()
         return 1
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(player)
     try:
         player.start()
         while not player.done.is_set():
-            if stop.is_set():
+            if stop is not None and stop.requested:
                 player.stop()
             executor.spin_once(timeout_sec=0.02)
         late = player.lateness_summary()
@@ -678,6 +679,8 @@ def run(args: argparse.Namespace) -> int:
         executor.shutdown()
         player.destroy_node()
         context.try_shutdown()
+        if stop is not None:
+            stop.restore()
     if isinstance(player.error, BagError):
         print(f"error: {player.error}", file=sys.stderr)
     return 1 if player.error is not None else 0

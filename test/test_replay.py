@@ -25,6 +25,7 @@ Cartesian references); a changed gain shows per joint where it acts, another law
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -414,6 +415,26 @@ def test_replay_loops_until_stopped(original: Path, tmp_path: Path) -> None:
         replayed = s.finish()
     statuses = replayed["/rpp/sim/status"]
     assert [m.data for m in statuses[: 3 * n]] == [padded(m.data) for m in recorded["/rpp/sim/status"]] * 3
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_looping_replay_stopped_by_a_signal_twice_in_a_row_ends_cleanly(original: Path, tmp_path: Path,
+                                                                        signum: int) -> None:
+    """``rpp replay --loop`` stopped by Ctrl-C pressed twice (or a supervisor's SIGTERM sent
+    twice): the player stops after its first full loop at least, exit code 0, its summary line,
+    no traceback; the second signal only repeats the request."""
+    recorded, _, _ = load(original)
+    n = len(recorded["/rpp/sim/status"])
+    with session(original, tmp_path, "--loop", "--rate", "5", "--topics", "/rpp/sim/status",
+                 "--wait-for-subscribers", "1") as s:
+        s.wait_subscribed(["/rpp/sim/status"])
+        s.spin_until(lambda: s.counts(["/rpp/sim/status"])["/rpp/sim/status"] >= n, what="one loop")
+        s.player.send_signal(signum)
+        s.player.send_signal(signum)
+        s.spin_until(lambda: s.player.poll() is not None, timeout=20, what="the player to stop")
+    log = s.log.read_text()
+    assert s.player.returncode == 0, log
+    assert "published /rpp/sim/status: " in log and "Traceback" not in log, log
 
 
 def test_rpp_replay_command_takes_ros_args_after_its_options(original: Path, tmp_path: Path) -> None:
