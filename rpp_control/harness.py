@@ -490,6 +490,10 @@ def _load_signals_under(directory: Path) -> None:
 
 #: At most this many distinct error lines of the nodes are kept for a failure's message.
 MAX_ERROR_LINES = 50
+#: The longest executor turn of the harness while it waits on a run [s]: messages end a turn at
+#: once, so this only bounds how late a dead node or a time-based condition is seen. Each turn
+#: costs the CPU the loop runs on (about 0.1-0.4 ms here); at 10 ms the harness took 4 % of a core.
+SPIN_PERIOD_S = 0.05
 
 
 class _OutputTail:
@@ -644,7 +648,8 @@ class LiveRun:
         self.procs: dict[str, subprocess.Popen] = {}
         self._clients: dict[tuple[str, str], Any] = {}
         # A hidden node (leading underscore, as ros2cli's daemon): the recorder does not store its parameters.
-        self.probe = rclpy.create_node(f"_rpp_harness_probe_{os.getpid()}", context=self.context)
+        self.probe = rclpy.create_node(f"_rpp_harness_probe_{os.getpid()}", context=self.context,
+                                       start_parameter_services=False)
         self.probe.create_subscription(String, topics.SIM_STATUS, self._on_status, topics.LATCHED_QOS)
         self.errors: list[str] = []      # what the nodes logged as errors: the why of a failed run
         self.warnings: list[str] = []    # what went wrong without ending the run (RunResult.warnings)
@@ -790,7 +795,7 @@ class LiveRun:
     def spin_until(self, predicate: Callable[[], bool]) -> None:
         """Spin the executor until ``predicate()`` holds, the run fails, or the timeout."""
         while not predicate():
-            self.executor.spin_once(timeout_sec=0.01)
+            self.executor.spin_once(timeout_sec=SPIN_PERIOD_S)
             self._check_alive()
             if self.status["status"] == "failed":
                 self.executor.spin_once(timeout_sec=0.05)      # the last log lines

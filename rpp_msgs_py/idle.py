@@ -24,9 +24,10 @@ import sys
 import threading
 
 #: Delivery lag (receive time - source time) [s] above which idle threads count as starving.
-#: Seen here with the lockstep loop keeping both cores busy: at most 15 ms (the recorder takes
-#: what is queued every 10 ms); with a CPU-bound competitor too: 0.26-0.34 s when the guard
-#: fired, nothing lost. The writers keep 1000 samples (0.25-1 s of a 1 kHz stream).
+#: Seen here with the lockstep loop keeping both cores busy: at most 15 ms (the lag is the
+#: middleware's receive time, whatever the recorder's poll period); with a CPU-bound competitor
+#: too: 0.26-0.34 s when the guard fired, nothing lost. The writers keep 1000 samples (0.25-1 s
+#: of a 1 kHz stream).
 LAG_LIMIT_S = 0.1
 
 

@@ -79,8 +79,10 @@ NODE_NAME = "rpp_recorder"
 #: Subscription queue depth: > 1 s of a 1 kHz topic, so a slow callback drops nothing.
 SUBSCRIPTION_DEPTH = 1000
 PERIOD_RANGE_S = (0.01, 60.0)
-#: How often the recorder process takes what its subscriptions have queued.
-POLL_PERIOD_S = 0.01
+#: How often the recorder process takes what its subscriptions have queued. Each turn over its
+#: subscriptions costs the CPU the loop it records runs on: at 10 ms the recorder's main thread
+#: took 28 us of CPU per lockstep step, at 50 ms 17 us (the subscriptions' queues hold 1000).
+POLL_PERIOD_S = 0.05
 POLL_PERIOD_NS = int(POLL_PERIOD_S * 1e9)
 #: How often the recorder process gives its timers, services and clients a standard executor
 #: turn (at most; ~0.2 ms each, rebuilding rclpy's wait set from every entity of the node):
@@ -766,7 +768,7 @@ def main(args: list[str] | None = None) -> None:
     try:
         # Poll rather than wake per message: every POLL_PERIOD_S take what is queued
         # (depth 1000 holds far more), and every STANDARD_TURN_PERIOD_S serve timers and
-        # services once. At 1 kHz this costs the recorder ~100 wake-ups and 20 executor
+        # services once. At 1 kHz this costs the recorder ~20 wake-ups and 20 executor
         # turns a second instead of thousands.
         next_turn = 0.0
         while not stop.requested:
