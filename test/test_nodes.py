@@ -201,7 +201,7 @@ def test_rpp_run_prints_a_summary_and_writes_the_bag(tmp_path):
     summary = json.loads(out.stdout[out.stdout.index("{"):])
     assert summary["status"] == "done" and summary["steps"] == 500
     assert (tmp_path / "run.mcap").stat().st_size > 10_000
-    assert summary["max_torque"][0] > 100
+    assert summary["max_torque"][0] > 100, out.stderr[-3000:]    # the step's first commands are in the bag
 
 
 def test_rpp_model_prints_the_report_quantities():
