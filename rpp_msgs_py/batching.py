@@ -142,7 +142,7 @@ class BatchedPublisher:
         # first reader matched, the latest ``qos.depth`` messages wait for it (see flush).
         self._keeps_history = qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
         self._unread_limit = qos.depth
-        self.was_read = False
+        self._was_read = False
         self._entries: list[tuple[int, bytes]] = []
         self._flush_at_len, self._flush_at_ns = batch_size, 0
         self.next_index = 0     # the stream index of the first message in _entries
@@ -175,12 +175,12 @@ class BatchedPublisher:
         if not entries:
             return False
         if self._keeps_history or self.batch_publisher.get_subscription_count() > 0:
-            self.was_read = True
+            self._was_read = True
             self._entries, self._flush_at_len = [], self.batch_size
             first, self.next_index = self.next_index, self.next_index + len(entries)
             self.batch_publisher.publish(encode(first, entries))
             return True
-        dropped = len(entries) if self.was_read else max(0, len(entries) - self._unread_limit)
+        dropped = len(entries) if self._was_read else max(0, len(entries) - self._unread_limit)
         if dropped:
             del entries[:dropped]
             self.next_index += dropped
