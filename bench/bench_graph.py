@@ -28,7 +28,9 @@ and b/a against the goal b/a >= 0.6. Next to (b):
   ``real_time_factor`` (its final status: steps over its stepping wall time), the one
   measure both runs have; the share is the median over pairs of runs made one after the
   other (the 3 rounds and ``--share-pairs`` more), as the machine's speed drifts between
-  rounds and a best of 3 compares runs of different spells; and (b) with the recorder's
+  rounds and a best of 3 compares runs of different spells; each process's CPU per step
+  between the simulator's "running" and "done" statuses (``/proc``: the simulator, the
+  controller, the recorder, and this process, the harness); and (b) with the recorder's
   ``idle_priority`` true (its middleware threads under SCHED_IDLE, :mod:`rpp_msgs_py.idle`);
 - (b) under load: the same run with :data:`COMPETITORS` CPU-bound processes
   (``python -c 'while True: pass'``, started before the run and killed after it) competing
@@ -315,6 +317,34 @@ class CpuHogs:
         self.procs = []
 
 
+#: The node processes' modules, for naming a harness's children in the CPU figures.
+_NODE_MODULES = {"rpp_sim.sim_node": "rpp_sim", "rpp_control.controller_node": "rpp_controller",
+                 "rpp_msgs_py.recorder_node": "rpp_recorder"}
+
+
+def _process_cpu_s() -> dict[str, float]:
+    """CPU time [s] (user + system, every thread) of this process ("harness") and of its node
+    processes, by node name (Linux /proc; {} elsewhere)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    found = {"harness": time.process_time()}
+    try:
+        children = {int(pid) for task in Path("/proc/self/task").iterdir()
+                    for pid in (task / "children").read_text().split()}
+    except OSError:
+        return {}
+    for pid in children:
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            continue
+        name = _NODE_MODULES.get(argv[2].decode() if len(argv) > 2 else "")
+        if name:
+            fields = stat[stat.rindex(")") + 2:].split()
+            found[name] = (int(fields[11]) + int(fields[12])) / tick
+    return found
+
+
 def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None,
                   competitors: int = 0, strict: bool = True,
                   recorder_parameters: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -335,9 +365,15 @@ def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None
     for node, values in (overrides or {}).items():
         scenario.parameters.setdefault(node, {}).update(values)
     dt = float(scenario.parameters["rpp_sim"].get("dt", 1e-3))
+    cpu: dict[str, dict[str, float]] = {}
+
+    def sample_cpu(status: dict[str, Any]) -> None:
+        if status.get("status") in ("running", "done") and status["status"] not in cpu:
+            cpu[status["status"]] = {**_process_cpu_s(), "steps": float(status.get("steps", 0))}
+
     with CpuHogs(competitors), Harness() as harness:
         result = harness.run(scenario, duration=steps * dt, processes=True, timeout=300.0,
-                             recorder_parameters=recorder_parameters)
+                             recorder_parameters=recorder_parameters, on_status=sample_cpu)
         publish_ns, log_ns, stamp_ns = [], [], []
         with open(result.bag, "rb") as stream:
             for _, _, message in make_reader(stream).iter_messages(topics=["/joint_states"]):
@@ -355,7 +391,18 @@ def lockstep_rate(steps: int, overrides: dict[str, dict[str, Any]] | None = None
     return {"steps": steps, "lost": lost, "publish_rate": spanned / publish_span, "log_rate": spanned / log_span,
             "wall_time": result.wall_time, "wall_rate": steps / result.wall_time,
             "sim_rate": float(result.status.get("real_time_factor", float("nan"))) / dt,
-            "dropped_commands": float(result.status.get("dropped_commands", 0)), "q_last": result.q[-1]}
+            "dropped_commands": float(result.status.get("dropped_commands", 0)), "q_last": result.q[-1],
+            "cpu_us_per_step": _cpu_per_step(cpu)}
+
+
+def _cpu_per_step(cpu: dict[str, dict[str, float]]) -> dict[str, float]:
+    """CPU [us] per step of each process between the simulator's first "running" and its
+    "done" status, from :func:`_process_cpu_s` samples ({} when one is missing)."""
+    start, end = cpu.get("running"), cpu.get("done")
+    if not start or not end or end["steps"] <= start["steps"]:
+        return {}
+    steps = end["steps"] - start["steps"]
+    return {name: (end[name] - start[name]) / steps * 1e6 for name in start if name != "steps" and name in end}
 
 
 def lockstep_rate_without_recorder(steps: int) -> dict[str, float]:
@@ -762,6 +809,12 @@ def print_recorder_share(with_recorder: list[dict[str, Any]], without: list[dict
           f"the other ({', '.join(f'{p * 100:.1f}' for p in pairs)} %; goal <= {GOAL_RECORDER_SHARE * 100:.0f} %: "
           f"{verdict} the goal); best of each {(1.0 - rec / bare) * 100:.1f} %, by the medians "
           f"{(1.0 - _median(with_recorder) / _median(without)) * 100:.1f} %")
+    per_step = [r["cpu_us_per_step"] for r in with_recorder if r.get("cpu_us_per_step")]
+    if per_step:
+        names = [n for n in ("rpp_sim", "rpp_controller", "rpp_recorder", "harness") if all(n in c for c in per_step)]
+        print("    CPU per step while stepping (median of the runs with the recorder; the loop's two "
+              "processes poll, so theirs is about their wall time): "
+              + ", ".join(f"{n} {np.median([c[n] for c in per_step]):.1f} us" for n in names))
     print(f"    with the recorder's idle_priority true: {idle:.0f} steps/s ({_listing(idle_priority)}), "
           f"share {(1.0 - idle / bare) * 100:.1f} %, by the medians "
           f"{(1.0 - _median(idle_priority) / _median(without)) * 100:.1f} %")
