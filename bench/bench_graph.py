@@ -317,14 +317,12 @@ class CpuHogs:
         self.procs = []
 
 
-#: The node processes' modules, for naming a harness's children in the CPU figures.
-_NODE_MODULES = {"rpp_sim.sim_node": "rpp_sim", "rpp_control.controller_node": "rpp_controller",
-                 "rpp_msgs_py.recorder_node": "rpp_recorder"}
-
-
 def _process_cpu_s() -> dict[str, float]:
     """CPU time [s] (user + system, every thread) of this process ("harness") and of its node
     processes, by node name (Linux /proc; {} elsewhere)."""
+    from rpp_control.harness import NODE_MODULES
+
+    node_of_module = {module: node for node, module in NODE_MODULES.items()}
     tick = os.sysconf("SC_CLK_TCK")
     found = {"harness": time.process_time()}
     try:
@@ -338,7 +336,7 @@ def _process_cpu_s() -> dict[str, float]:
             stat = Path(f"/proc/{pid}/stat").read_text()
         except OSError:
             continue
-        name = _NODE_MODULES.get(argv[2].decode() if len(argv) > 2 else "")
+        name = node_of_module.get(argv[2].decode() if len(argv) > 2 else "")
         if name:
             fields = stat[stat.rindex(")") + 2:].split()
             found[name] = (int(fields[11]) + int(fields[12])) / tick
