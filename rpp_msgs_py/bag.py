@@ -47,7 +47,7 @@ from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, TYPE_CHECKING, Any, Iterator, Mapping, Sequence
+from typing import IO, TYPE_CHECKING, Any, Iterable, Iterator, Mapping, Sequence
 
 import yaml
 from mcap.data_stream import RecordBuilder
@@ -266,7 +266,6 @@ class _Topic:
     channel_id: int
     offered_qos: list[dict[str, Any]]
     type_hash: str
-    message_count: int = 0
 
 
 def _open_exclusively(path: Path) -> IO[bytes]:
@@ -299,18 +298,28 @@ class _McapWriter:
     with the options BagWriter used it with (chunked, uncompressed, chunk CRCs; message,
     chunk and metadata indexes; statistics; schemas and channels repeated in the summary;
     summary offsets if asked; no data-section CRC), but with a message path of one struct
-    pack and two appends: the Python writer builds a Message object and writes it field by
-    field, ~8 us a message, most of the recorder's own cost per message.
+    pack and two appends in one loop over many messages: the Python writer builds a Message
+    object and writes it field by field, ~8 us a message, most of the recorder's own cost per
+    message.
 
     Schema and Channel records go into the open chunk (as mcap's Writer puts them); a chunk
-    is closed by :meth:`flush` only; everything but the open chunk is handed to the stream
-    at once. The records other than Message, Chunk and MessageIndex are mcap's own classes.
-    What stays in memory is the open chunk and one serialized ChunkIndex per chunk.
+    is closed, and handed to the stream with everything before it, when its messages reach
+    ``chunk_size`` bytes or span ``flush_period_ns`` of log time, or by :meth:`flush`. The
+    records other than Message, Chunk and MessageIndex are mcap's own classes. What stays in
+    memory is the open chunk and one serialized ChunkIndex per chunk.
     """
 
-    def __init__(self, stream: IO[bytes], *, summary_offsets: bool) -> None:
+    def __init__(self, stream: IO[bytes], *, summary_offsets: bool, chunk_size: int, flush_period_ns: int) -> None:
         self._stream = stream
         self._summary_offsets = summary_offsets
+        self._chunk_size = chunk_size
+        self._flush_period_ns = flush_period_ns
+        self._chunk_message_bytes = 0              # Message records in the open chunk [bytes]
+        self._chunk_start_ns = 0                   # log time of the open chunk's first message
+        #: Messages added (the open chunk's too), the first and the last one's log time.
+        self.messages_added = 0
+        self.first_log_time_ns = 0
+        self.last_log_time_ns = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk = bytearray()                  # the open chunk's records
@@ -343,19 +352,60 @@ class _McapWriter:
         self._chunk += _serialized(channel)
         return channel.id
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int) -> None:
-        """A Message record (sequence 0) into the open chunk."""
-        chunk = self._chunk
-        entries = self._chunk_entries.get(channel_id)
-        if entries is None:
-            entries = self._chunk_entries[channel_id] = array("Q")
-        entries.append(log_time)
-        entries.append(len(chunk))
-        chunk += _WRITE_MESSAGE.pack(Opcode.MESSAGE, 22 + len(data), channel_id, 0, log_time, publish_time)
-        chunk += data
-        self._chunk_messages += 1
-        counts = self._channel_counts
-        counts[channel_id] = counts.get(channel_id, 0) + 1
+    def channel_count(self, channel_id: int) -> int:
+        """Messages added on a channel so far."""
+        return self._channel_counts.get(channel_id, 0)
+
+    def add_messages(self, messages: Iterable[tuple[int, str, bytes, int]],
+                     channel_ids: Mapping[str, int]) -> list[tuple[str, str]]:
+        """Message records (sequence 0) into the open chunk, from (log time, topic, CDR bytes,
+        publish time) in file order, the topic's channel from ``channel_ids``; a log time below
+        the last one added is raised to it (item 21). Those of an unknown topic, without a CDR
+        header, or with a log time not > 0 are left out: returned as (topic, why)."""
+        chunk, by_channel, counts = self._chunk, self._chunk_entries, self._channel_counts
+        pack, message_opcode = _WRITE_MESSAGE.pack, Opcode.MESSAGE
+        chunk_size, period = self._chunk_size, self._flush_period_ns
+        size, start, last = self._chunk_message_bytes, self._chunk_start_ns, self.last_log_time_ns
+        added, total, left_out = 0, 0, []     # added to the open chunk, in all
+        for log_time, topic, data, publish_time in messages:
+            channel_id = channel_ids.get(topic)
+            if channel_id is None:
+                left_out.append((topic, "the topic was not added"))
+                continue
+            if data[:4] not in _CDR_HEADERS:
+                left_out.append((topic, "the data does not start with a CDR encapsulation header"))
+                continue
+            if log_time < last:
+                log_time = last
+            elif log_time <= 0:
+                left_out.append((topic, f"log time {log_time} is not > 0"))
+                continue
+            last = log_time
+            if size == 0:
+                start = log_time
+                if self.messages_added == 0 and total == 0:
+                    self.first_log_time_ns = log_time
+            entries = by_channel.get(channel_id)
+            if entries is None:
+                entries = by_channel[channel_id] = array("Q")
+            entries.append(log_time)
+            entries.append(len(chunk))
+            chunk += pack(message_opcode, 22 + len(data), channel_id, 0, log_time, publish_time)
+            chunk += data
+            counts[channel_id] = counts.get(channel_id, 0) + 1
+            added += 1
+            size += _MESSAGE_RECORD_OVERHEAD + len(data)
+            if size >= chunk_size or log_time - start >= period:
+                self._chunk_messages += added
+                total += added
+                added = size = 0
+                self.flush()
+                chunk, by_channel = self._chunk, self._chunk_entries
+        self._chunk_messages += added
+        self.messages_added += total + added
+        self.last_log_time_ns = last
+        self._chunk_message_bytes, self._chunk_start_ns = size, start
+        return left_out
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """A Metadata record, written at once (before the open chunk), and its index."""
@@ -440,6 +490,7 @@ class _McapWriter:
         self._chunk = bytearray()
         self._chunk_entries = {}
         self._chunk_messages = 0
+        self._chunk_message_bytes = 0
 
     def _write_records(self, *records: Any) -> None:
         for record in records:
@@ -489,17 +540,13 @@ class BagWriter:
         self._schema_ids: dict[str, int] = {}
         self._definitions: dict[str, str] = {}
         self._topics: dict[str, _Topic] = {}
-        self._chunk_bytes = 0
-        self._chunk_start_ns = 0
-        self._first_log_time_ns = 0
-        self._last_log_time_ns = 0
-        self._message_count = 0
+        self._channel_ids: dict[str, int] = {}
         self._metadata: list[tuple[str, dict[str, str]]] = []
         self._closed = False
 
     def message_counts(self) -> dict[str, int]:
         """Messages written so far per topic (every added topic, zeros included)."""
-        return {name: topic.message_count for name, topic in self._topics.items()}
+        return {name: self._mcap.channel_count(topic.channel_id) for name, topic in self._topics.items()}
 
     @property
     def closed(self) -> bool:
@@ -536,7 +583,7 @@ class BagWriter:
                 raise ValueError(f"empty definition for {type_name!r} (item 10)")
             self._definitions[type_name] = text
         entry = _Topic(topic, type_name, 0, [dict(profile) for profile in offered_qos], digest)
-        entry.channel_id = self._register(entry)
+        entry.channel_id = self._channel_ids[topic] = self._register(entry)
         self._topics[topic] = entry
 
     def write(self, topic: str, data: bytes, *, log_time_ns: int, publish_time_ns: int | None = None) -> None:
@@ -548,26 +595,26 @@ class BagWriter:
         """
         if self._closed:
             self._check_open()
-        entry = self._topics.get(topic)
-        if entry is None:
+        if topic not in self._channel_ids:
             raise ValueError(f"topic {topic!r} was not added")
         if bytes(data[:4]) not in _CDR_HEADERS:
             raise ValueError(f"{topic}: data does not start with a CDR encapsulation header")
-        if log_time_ns <= 0 or log_time_ns < self._last_log_time_ns:
-            raise ValueError(f"{topic}: log time {log_time_ns} is not > 0 and >= {self._last_log_time_ns}")
+        last = self._mcap.last_log_time_ns
+        if log_time_ns <= 0 or log_time_ns < last:
+            raise ValueError(f"{topic}: log time {log_time_ns} is not > 0 and >= {last}")
         publish = log_time_ns if publish_time_ns is None else publish_time_ns
-        if self._chunk_bytes == 0:
-            self._chunk_start_ns = log_time_ns
-        self._mcap.add_message(entry.channel_id, log_time_ns, data, publish)
-        entry.message_count += 1
-        if self._message_count == 0:
-            self._first_log_time_ns = log_time_ns
-        self._message_count += 1
-        self._last_log_time_ns = log_time_ns
-        self._chunk_bytes += _MESSAGE_RECORD_OVERHEAD + len(data)
-        chunk_span_ns = log_time_ns - self._chunk_start_ns
-        if self._chunk_bytes >= self._chunk_size or chunk_span_ns >= self._flush_period_ns:
-            self.flush()
+        self._mcap.add_messages(((log_time_ns, topic, data, publish),), self._channel_ids)
+
+    def write_many(self, messages: Iterable[tuple[int, str, bytes, int]]) -> list[tuple[str, str]]:
+        """Append messages given as (log time ns, topic, CDR bytes, publish time ns), in
+        file order: what :meth:`write` does for each, at a fraction of its cost per message
+        (the recorder's path), except that a log time below the last one written is raised to
+        it (so that log_time never decreases in the file, item 21). A message that
+        :meth:`write` would refuse for its topic, data or a log time not > 0 is left out and
+        returned as (topic, why); the others are written."""
+        if self._closed:
+            self._check_open()
+        return self._mcap.add_messages(messages, self._channel_ids)
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write a Metadata record (string keys and values) at once, handed to the OS
@@ -590,7 +637,6 @@ class BagWriter:
         """Close the open chunk, if it has messages, and hand everything to the OS."""
         self._check_open()
         self._mcap.flush()
-        self._chunk_bytes = 0
 
     def close(self) -> None:
         """Write the last chunk, the ``rosbag2`` metadata record, the summary and
@@ -598,7 +644,7 @@ class BagWriter:
         if self._closed:
             return
         self.flush()
-        if self._message_count == 0:
+        if self._mcap.messages_added == 0:
             # Only the header is on disk. Start over without summary offsets, since
             # the Python writer would add one for the empty chunk-index group (item 6).
             self._file.seek(0)
@@ -606,7 +652,7 @@ class BagWriter:
             self._mcap = self._start_mcap(summary_offsets=False)
             self._schema_ids.clear()
             for topic in self._topics.values():
-                topic.channel_id = self._register(topic)
+                topic.channel_id = self._channel_ids[topic.name] = self._register(topic)
             for name, record in self._metadata:
                 self._mcap.add_metadata(name, record)
         self._mcap.add_metadata(ROSBAG2_METADATA, {"serialized_metadata": _dump_yaml(self._rosbag2_metadata())})
@@ -616,10 +662,11 @@ class BagWriter:
 
     def _start_mcap(self, *, summary_offsets: bool) -> _McapWriter:
         """The MCAP writer on our file, started and flushed (items 1-2, 5). It closes
-        chunks only when write() and flush() say, so that every closed chunk is also
-        handed to the OS; uncompressed (rosbag2's default); no attachment index group
+        chunks by ``chunk_size`` and the flush period, and when flush() says, each closed
+        chunk handed to the OS at once; uncompressed (rosbag2's default); no attachment index group
         (item 6 wants summary offsets only for non-empty groups)."""
-        writer = _McapWriter(self._file, summary_offsets=summary_offsets)
+        writer = _McapWriter(self._file, summary_offsets=summary_offsets, chunk_size=self._chunk_size,
+                             flush_period_ns=self._flush_period_ns)
         writer.start(profile="ros2", library=self._library)
         self._file.flush()
         return writer
@@ -636,15 +683,16 @@ class BagWriter:
 
     def _rosbag2_metadata(self) -> dict[str, Any]:
         """rosbag2 v9 bag metadata, consistent with the Statistics record (item 25)."""
-        start = self._first_log_time_ns
-        duration = self._last_log_time_ns - start
+        start = self._mcap.first_log_time_ns
+        duration = self._mcap.last_log_time_ns - start
+        count = self._mcap.messages_added
         name = self.path.name
         return {
             "version": 9,
             "storage_identifier": "mcap",
             "duration": {"nanoseconds": duration},
             "starting_time": {"nanoseconds_since_epoch": start},
-            "message_count": self._message_count,
+            "message_count": count,
             "topics_with_message_count": [
                 {
                     "topic_metadata": {
@@ -654,7 +702,7 @@ class BagWriter:
                         "offered_qos_profiles": topic.offered_qos,
                         "type_description_hash": topic.type_hash,
                     },
-                    "message_count": topic.message_count,
+                    "message_count": self._mcap.channel_count(topic.channel_id),
                 }
                 for topic in self._topics.values()
             ],
@@ -666,7 +714,7 @@ class BagWriter:
                     "path": name,
                     "starting_time": {"nanoseconds_since_epoch": start},
                     "duration": {"nanoseconds": duration},
-                    "message_count": self._message_count,
+                    "message_count": count,
                 }
             ],
             "custom_data": {},

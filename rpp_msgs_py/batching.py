@@ -30,6 +30,7 @@ message in the stream (0, 1, 2, ... per publisher: a gap is a lost batch), then 
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import time
@@ -92,6 +93,12 @@ def encode(first_index: int, entries: list[tuple[int, bytes]]) -> bytes:
     return ENCAPSULATION_CDR_LE + _PREFIX.pack(0, 0, len(payload)) + payload
 
 
+@functools.lru_cache(maxsize=64)
+def _uniform_entries(size: int) -> struct.Struct:
+    """An entry whose message has ``size`` bytes."""
+    return struct.Struct(f"{_ENTRY.format}{size}s")
+
+
 def decode(data: bytes) -> tuple[int, list[tuple[int, bytes]]]:
     """(index of the first message, [(publish time ns, CDR bytes), ...]) of a batch's CDR
     bytes; :class:`BatchError` if they are not one."""
@@ -103,7 +110,15 @@ def decode(data: bytes) -> tuple[int, list[tuple[int, bytes]]]:
     if dims != 0 or end > len(data):
         raise BatchError(f"not a batch: {dims} layout dimensions, data of {length} bytes in {len(data)}")
     (first,) = _FIRST.unpack_from(data, head)
-    entries, offset = [], head + _FIRST.size
+    offset = head + _FIRST.size
+    if offset + _ENTRY.size <= end:      # a stream's messages are mostly of one size: decode them in one go
+        size = _ENTRY.unpack_from(data, offset)[1]
+        if (end - offset) % (_ENTRY.size + size) == 0:
+            entries = [(publish_ns, message) for publish_ns, length, message
+                       in _uniform_entries(size).iter_unpack(memoryview(data)[offset:end]) if length == size]
+            if len(entries) * (_ENTRY.size + size) == end - offset:
+                return first, entries
+    entries = []
     while offset < end:
         if offset + _ENTRY.size > end:
             raise BatchError(f"batch {first}: truncated entry header at byte {offset}")

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import bisect
 import faulthandler
-import itertools
+import operator
 import threading
 import time
 from dataclasses import dataclass
@@ -103,8 +103,8 @@ PARAMETER_TIMEOUT_S = 5.0
 _OWN_PARAMETERS_NOT_RECORDED = ("run_metadata",)
 
 
-def _log_time(held: tuple[int, int, str, bytes, int]) -> int:
-    return held[0]
+#: A held message's log_time (the sort key of what is held).
+_log_time = operator.itemgetter(0)
 
 
 def default_output() -> str:
@@ -220,10 +220,9 @@ class RecorderNode(Node):
         # Per topic that had several publishers: when it was seen with one again (None: not yet); see _count_lost.
         self._counted_from: dict[str, int | None] = {}
         self._unrecordable: set[str] = set()
-        self._last_log_time_ns = 0
-        # Messages taken but not written yet: (log_time, order, topic, data, publish_time); see _write_held.
-        self._held: list[tuple[int, int, str, bytes, int]] = []
-        self._order = itertools.count()
+        # Messages taken but not written yet, in the order taken: (log_time, topic, data, publish_time);
+        # see _write_held.
+        self._held: list[tuple[int, str, bytes, int]] = []
         self._next_write_ns = 0
         self._fetches: dict[str, _ParameterFetch] = {}
         self._nodes_seen: set[str] = {self.get_fully_qualified_name()}
@@ -412,7 +411,7 @@ class RecorderNode(Node):
         not yet written (held, see :meth:`_write_held`) among them."""
         with self._lock:
             counts = self._bag.message_counts()
-            for _, _, topic, _, _ in self._held:
+            for _, topic, _, _ in self._held:
                 counts[topic] += 1
             return counts
 
@@ -422,15 +421,15 @@ class RecorderNode(Node):
         with self._lock:
             return dict(self._lost)
 
-    def _count_lost(self, topic: str, sequences: list[Any], published: list[int]) -> None:
+    def _count_lost(self, topic: str, sequences: Sequence[Any], taken: Sequence[tuple[int, str, bytes, int]]) -> None:
         """Count the publication sequence numbers skipped between messages taken in a row: the
         messages the subscription's queue (SUBSCRIPTION_DEPTH) dropped when the recorder fell
         behind, or the publisher's history did. The numbers are per publisher, and a message
         does not say whose it is, so they count only while the topic has one publisher, and
-        once it had another, only from the first message published (``published``: times, ns)
-        after the recorder saw it alone again (those queued before may be the other's, their
-        numbers interleaved); a number that goes back (a new publisher) starts over. A warning,
-        at most once a second."""
+        once it had another, only from the first message published (by the publish times of
+        ``taken``, the messages as held) after the recorder saw it alone again (those queued
+        before may be the other's, their numbers interleaved); a number that goes back (a new
+        publisher) starts over. A warning, at most once a second."""
         if not sequences or sequences[-1] is None:
             return
         last = self._last_sequence.get(topic)
@@ -442,17 +441,21 @@ class RecorderNode(Node):
             since = self._counted_from[topic]
             if since is None:
                 since = self._counted_from[topic] = time.time_ns()
-            start = next((i for i, p in enumerate(published) if p > since), None)
+            start = next((i for i, entry in enumerate(taken) if entry[3] > since), None)
             if start is None:
                 return
             del self._counted_from[topic]
             if start:
                 last, sequences = sequences[start - 1], sequences[start:]
         lost = 0
-        for sequence in sequences:
-            if last is not None and sequence > last + 1:
-                lost += sequence - last - 1
-            last = sequence
+        if isinstance(sequences, range):      # a batch's messages: numbered in a row
+            if last is not None and sequences[0] > last + 1:
+                lost = sequences[0] - last - 1
+        else:
+            for sequence in sequences:
+                if last is not None and sequence > last + 1:
+                    lost += sequence - last - 1
+                last = sequence
         if lost:
             self._lost[topic] = self._lost.get(topic, 0) + lost
             self.get_logger().warning(
@@ -576,8 +579,8 @@ class RecorderNode(Node):
         with self._lock:
             if self._bag.closed:
                 return
-            published = self._hold(topic, data, info)
-            self._count_lost(topic, [info.get("publication_sequence_number")], [published])
+            self._hold(topic, data, info)
+            self._count_lost(topic, [info.get("publication_sequence_number")], self._held[-1:])
             self._take_queued(topic)
             self._write_held()
 
@@ -607,13 +610,13 @@ class RecorderNode(Node):
         :meth:`_hold` does, inlined: this loop is the recorder's cost per message). The
         caller holds the lock."""
         sub, taken = self._subscriptions_by_topic[topic], 0
-        msg_type, held, order = sub.msg_type, self._held, self._order
+        msg_type, held = sub.msg_type, self._held
         handle = sub.handle
         # The delivery lag of messages sent after the subscription (not the history a
         # transient-local writer replays to a new reader): the idle-priority guard's measure.
         since, worst_lag = self._subscribed_ns[topic], 0
         sequences: list[Any] = []
-        publishes: list[int] = []
+        first = len(held)
         with handle:
             take = handle.take_message
             while taken < SUBSCRIPTION_DEPTH:
@@ -625,25 +628,22 @@ class RecorderNode(Node):
                 published = info.get("source_timestamp") or received
                 if published > since and received - published > worst_lag:
                     worst_lag = received - published
-                held.append((received, next(order), topic, data, published))
+                held.append((received, topic, data, published))
                 sequences.append(info.get("publication_sequence_number"))
-                publishes.append(published)
                 taken += 1
         if worst_lag > self.worst_lag_ns:
             self.worst_lag_ns = worst_lag
-        self._count_lost(topic, sequences, publishes)
+        self._count_lost(topic, sequences, held[first:])
         return taken
 
-    def _hold(self, topic: str, data: bytes, info: dict[str, Any]) -> int:
+    def _hold(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
         """Hold one message for writing: log_time = its DDS receive time (Unix epoch ns),
-        publish_time = the sender's source timestamp (items 20-22), which it returns. The
-        caller holds the lock."""
+        publish_time = the sender's source timestamp (items 20-22). The caller holds the lock."""
         received = info.get("received_timestamp") or time.time_ns()
         published = info.get("source_timestamp") or received
         if published > self._subscribed_ns[topic]:
             self.worst_lag_ns = max(self.worst_lag_ns, received - published)
-        self._held.append((received, next(self._order), topic, data, published))
-        return published
+        self._held.append((received, topic, data, published))
 
     def _take_batches(self, topic: str) -> int:
         """Take the batches queued for ``topic`` and hold their messages (see
@@ -673,11 +673,9 @@ class RecorderNode(Node):
         sent = info.get("source_timestamp") or received
         if sent > self._subscribed_ns[topic]:
             self.worst_lag_ns = max(self.worst_lag_ns, received - sent)
-        held, order = self._held, self._order
-        publishes = [published or sent for published, _ in entries]
-        for published, (_, message) in zip(publishes, entries):
-            held.append((published, next(order), topic, message, published))
-        self._count_lost(topic, list(range(first, first + len(entries))), publishes)
+        held = [(published or sent, topic, message, published or sent) for published, message in entries]
+        self._held += held
+        self._count_lost(topic, range(first, first + len(entries)), held)
         return len(entries)
 
     def _write_held(self, everything: bool = False) -> None:
@@ -695,23 +693,15 @@ class RecorderNode(Node):
             if now < self._next_write_ns:     # at most once a poll period (in-process: a callback per message)
                 return
             self._next_write_ns = now + POLL_PERIOD_NS
-        held.sort()
+        held.sort(key=_log_time)     # stable: messages of one log time stay in the order taken
         # Due: older than HOLD_S before now, or before the newest held (should the clock step back).
         due_before = max(now, held[-1][0]) - HOLD_NS
         cut = len(held) if everything else bisect.bisect_right(held, due_before, key=_log_time)
         if cut == 0:
             return
         due, self._held = held[:cut], held[cut:]
-        write, last = self._bag.write, self._last_log_time_ns
-        for log_time, _, topic, data, published in due:
-            if log_time < last:
-                log_time = last
-            last = log_time
-            try:
-                write(topic, data, log_time_ns=log_time, publish_time_ns=published)
-            except ValueError as error:       # not CDR (a raw publisher sent other bytes)
-                self.get_logger().error(f"{topic}: skipping a message: {error}", throttle_duration_sec=1.0)
-        self._last_log_time_ns = last
+        for topic, why in self._bag.write_many(due):   # not CDR (a raw publisher sent other bytes)
+            self.get_logger().error(f"{topic}: skipping a message: {why}", throttle_duration_sec=1.0)
 
     def _flush(self) -> None:
         """Write what was held long enough and hand the open chunk to the OS, even when no

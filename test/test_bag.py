@@ -640,6 +640,32 @@ def test_chunks_close_by_size_and_by_flush_period(tmp_path: Path) -> None:
     assert check_bag(path, {"/joint_states": TopicSpec("sensor_msgs/msg/JointState")}).chunk_count == 4  # 10, 10, 6, 1
 
 
+def test_write_many_raises_a_log_time_that_goes_back_and_leaves_out_what_write_refuses(tmp_path: Path) -> None:
+    """The recorder's path: messages in file order, one going back in log time written at the
+    last one's (item 21: log_time never decreases in the file), those of an unknown topic,
+    without a CDR header or with a log time not > 0 left out and returned, the rest written."""
+    path = tmp_path / "bag.mcap"
+    payload = serialize_message(joint_state(1))
+    with BagWriter(path) as bag:
+        bag.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        left_out = bag.write_many([
+            (0, "/joint_states", payload, 0),                          # no log time yet: left out
+            (T0_NS + 10, "/joint_states", payload, T0_NS),
+            (T0_NS + 5, "/joint_states", payload, T0_NS + 1),          # back in time: written at T0_NS + 10
+            (T0_NS + 20, "/not_added", payload, T0_NS + 2),
+            (T0_NS + 30, "/joint_states", b"not cdr", T0_NS + 3),
+            (T0_NS + 40, "/joint_states", payload, T0_NS + 4)])
+        assert [topic for topic, _ in left_out] == ["/joint_states", "/not_added", "/joint_states"]
+        assert "not > 0" in left_out[0][1] and "not added" in left_out[1][1] and "CDR" in left_out[2][1]
+        assert bag.message_counts() == {"/joint_states": 3}
+        with pytest.raises(ValueError, match="log time"):
+            bag.write("/joint_states", payload, log_time_ns=T0_NS + 39)
+    with path.open("rb") as stream:
+        times = [(m.log_time, m.publish_time) for _, _, m in make_reader(stream).iter_messages()]
+    assert times == [(T0_NS + 10, T0_NS), (T0_NS + 10, T0_NS + 1), (T0_NS + 40, T0_NS + 4)]
+    check_bag(path, {"/joint_states": TopicSpec("sensor_msgs/msg/JointState")})
+
+
 def test_recover_truncated_files_keeps_every_complete_chunk(tmp_path: Path) -> None:
     """Item 28: cut a complete bag anywhere (as SIGKILL would), the Python readers
     refuse it, and recover() yields a checklist-valid bag with exactly the messages of

@@ -52,6 +52,16 @@ def test_a_batch_is_a_uint8_multi_array_whose_data_frames_each_message_with_its_
     assert batching.decode(batching.encode(7, [])) == (7, [])
 
 
+@pytest.mark.parametrize("sizes", [[148] * 50, [148], [10, 2, 2], [2, 2, 16], [16, 2, 2], [0, 0, 4]])
+def test_a_batch_decodes_the_same_whether_its_messages_are_of_one_size_or_not(sizes: list[int]) -> None:
+    """Messages of one size are decoded in one go, others one by one: the same entries. Among
+    the cases, batches whose length is a whole number of the first entry's strides though the
+    sizes differ ([2, 2, 16]: 56 bytes of entries, 4 strides of 14; [16, 2, 2]: 2 strides of 28),
+    which must not be read at that stride."""
+    entries = [(1_700_000_000_000_000_000 + i, bytes([i % 256]) * size) for i, size in enumerate(sizes)]
+    assert batching.decode(batching.encode(3, entries)) == (3, entries)
+
+
 @pytest.mark.parametrize("bad", [b"", b"\x00\x01\x00\x00" + bytes(12), b"\x00\x00\x00\x00" + bytes(20)])
 def test_bytes_that_are_not_a_batch_are_refused(bad: bytes) -> None:
     with pytest.raises(batching.BatchError, match="not a batch"):

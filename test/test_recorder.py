@@ -489,42 +489,97 @@ def test_sigkill_leaves_a_prefix_that_recover_completes(domain: int, publishers:
 
 
 # --- the writer's own cost: byte for byte what mcap's Writer writes, no state per message ---
+class _McapReference(Writer):
+    """mcap's own ``Writer`` behind the interface BagWriter writes through, configured as
+    BagWriter used it before it wrote its records itself, each message added by mcap's
+    ``add_message``, and a chunk closed when its messages reach ``chunk_size`` bytes or span
+    ``flush_period_ns`` (BagWriter's documented rule): the reference for byte-for-byte equality."""
+
+    def __init__(self, stream: Any, *, summary_offsets: bool, chunk_size: int, flush_period_ns: int) -> None:
+        super().__init__(stream, chunk_size=sys.maxsize, compression=CompressionType.NONE,
+                         index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
+                         use_summary_offsets=summary_offsets)
+        self._chunk_limits = (chunk_size, flush_period_ns)
+        self._chunk_bytes = self._chunk_start_ns = 0
+        self._counts: dict[int, int] = {}
+        self.messages_added = self.first_log_time_ns = self.last_log_time_ns = 0
+
+    def channel_count(self, channel_id: int) -> int:
+        return self._counts.get(channel_id, 0)
+
+    def add_messages(self, messages: Any, channel_ids: dict[str, int]) -> list[tuple[str, str]]:
+        for log_time, topic, data, publish_time in messages:
+            log_time = max(log_time, self.last_log_time_ns)
+            if self._chunk_bytes == 0:
+                self._chunk_start_ns = log_time
+            self.add_message(channel_ids[topic], log_time, data, publish_time)
+            self._counts[channel_ids[topic]] = self.channel_count(channel_ids[topic]) + 1
+            self.first_log_time_ns = self.first_log_time_ns or log_time
+            self.last_log_time_ns = log_time
+            self.messages_added += 1
+            self._chunk_bytes += 31 + len(data)
+            if self._chunk_bytes >= self._chunk_limits[0] or log_time - self._chunk_start_ns >= self._chunk_limits[1]:
+                self.flush()
+        return []
+
+    def flush(self) -> None:
+        super().flush()
+        self._chunk_bytes = 0
+
+
 class _McapWriterBag(BagWriter):
-    """BagWriter on mcap's own ``Writer``, configured as BagWriter used it before it wrote
-    its records itself: the reference for byte-for-byte equality."""
+    """BagWriter on mcap's own ``Writer`` (:class:`_McapReference`)."""
 
     def _start_mcap(self, *, summary_offsets: bool) -> Any:
-        writer = Writer(self._file, chunk_size=sys.maxsize, compression=CompressionType.NONE,
-                        index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA,
-                        use_summary_offsets=summary_offsets)
+        writer = _McapReference(self._file, summary_offsets=summary_offsets, chunk_size=self._chunk_size,
+                                flush_period_ns=self._flush_period_ns)
         writer.start(profile="ros2", library=self._library)
         self._file.flush()
         return writer
 
 
-def _write_mixed_bag(cls: type, path: Path, *, n: int, chunk_size: int, flush_period_ns: int) -> bytes:
+def _write_mixed_bag(cls: type, path: Path, *, n: int, chunk_size: int, flush_period_ns: int,
+                     many: bool = False) -> bytes:
     """Metadata before and among the messages, a topic added mid-file, explicit flushes,
-    chunks closed by size and by log time; the file's bytes."""
+    chunks closed by size and by log time; the file's bytes. ``many``: the messages between
+    two of those calls go in with one ``write_many``."""
     codec = JointStateCodec(("theta1", "d2", "d3"))
     wrench_codec = WrenchStampedCodec("frame0")
     with cls(path, chunk_size=chunk_size, flush_period_ns=flush_period_ns) as bag:
+        waiting: list[tuple[int, str, bytes, int]] = []
+
+        def write(topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+            if many:
+                waiting.append((log_time_ns, topic, data, log_time_ns if publish_time_ns is None else publish_time_ns))
+            else:
+                bag.write(topic, data, log_time_ns=log_time_ns, publish_time_ns=publish_time_ns)
+
+        def write_waiting() -> None:
+            if waiting:
+                assert bag.write_many(waiting) == []
+                waiting.clear()
+
         bag.add_metadata("rpp.scenario", {"scenario": "name: mixed"})
         bag.add_topic("/joint_states", "sensor_msgs/msg/JointState", offered_qos=[qos_profile_to_dict(STREAM_QOS)])
         bag.add_topic("/rpp/effort_command", "sensor_msgs/msg/JointState")
         t = 1_700_000_000_000_000_000
         for k in range(n):
             if k == n // 3:
+                write_waiting()
                 bag.add_topic("/rpp/contact_wrench", "geometry_msgs/msg/WrenchStamped")
             if k == n // 2:
+                write_waiting()
                 bag.add_metadata("rpp.parameters./rpp_sim", {"dt": "0.001"})
             t += 250_000 + 137 * (k % 7)
             q = (0.001 * k, -0.5, 0.25)
-            bag.write("/joint_states", codec.encode(k * 1_000_000, q, q, q), log_time_ns=t, publish_time_ns=t - 9_000)
-            bag.write("/rpp/effort_command", codec.encode(k * 1_000_000, effort=q), log_time_ns=t + 1)
+            write("/joint_states", codec.encode(k * 1_000_000, q, q, q), t, t - 9_000)
+            write("/rpp/effort_command", codec.encode(k * 1_000_000, effort=q), t + 1)
             if k >= n // 3:
-                bag.write("/rpp/contact_wrench", wrench_codec.encode(k * 1_000_000, q), log_time_ns=t + 2)
+                write("/rpp/contact_wrench", wrench_codec.encode(k * 1_000_000, q), t + 2)
             if k % 997 == 996:
+                write_waiting()
                 bag.flush()
+        write_waiting()
     return path.read_bytes()
 
 
@@ -535,13 +590,16 @@ def test_bag_writer_writes_what_mcaps_writer_writes_byte_for_byte(tmp_path: Path
                                                                    flush_period_ms: int) -> None:
     """The writer's records (its own message path) are the bytes mcap's Writer gives for
     the same calls: a bag without messages (written again without summary offsets), one
-    message, chunks closed by flush(), by size and by log time."""
+    message, chunks closed by flush(), by size and by log time; the same with the messages
+    written many at a time (the recorder's path), chunks closed amid one call."""
     (tmp_path / "mcap").mkdir()
     (tmp_path / "ours").mkdir()
     kwargs = {"n": n, "chunk_size": chunk_size, "flush_period_ns": flush_period_ms * 1_000_000}
     reference = _write_mixed_bag(_McapWriterBag, tmp_path / "mcap" / "run.mcap", **kwargs)
     ours = _write_mixed_bag(BagWriter, tmp_path / "ours" / "run.mcap", **kwargs)
     assert ours == reference
+    (tmp_path / "many").mkdir()
+    assert _write_mixed_bag(BagWriter, tmp_path / "many" / "run.mcap", many=True, **kwargs) == reference, "write_many"
     if n:
         check_bag(tmp_path / "ours" / "run.mcap", {
             "/joint_states": TopicSpec("sensor_msgs/msg/JointState", "reliable", "volatile"),
