@@ -263,7 +263,6 @@ def _dump_yaml(value: Any) -> str:
 class _Topic:
     name: str
     type_name: str
-    channel_id: int
     offered_qos: list[dict[str, Any]]
     type_hash: str
 
@@ -328,9 +327,6 @@ class _McapWriter:
         self._chunk_indexes: list[bytes] = []      # serialized ChunkIndex records
         self._metadata_indexes: list[MetadataIndex] = []
         self._channel_counts: dict[int, int] = {}  # first message first, as mcap's Statistics
-        self._message_count = 0
-        self._start_time = 0
-        self._end_time = 0
 
     def start(self, profile: str, library: str) -> None:
         """The magic and the Header record."""
@@ -429,8 +425,9 @@ class _McapWriter:
         offsets: list[SummaryOffset] = []
         statistics = Statistics(
             attachment_count=0, channel_count=len(self._channels), channel_message_counts=self._channel_counts,
-            chunk_count=len(self._chunk_indexes), message_count=self._message_count,
-            message_end_time=self._end_time, message_start_time=self._start_time,
+            chunk_count=len(self._chunk_indexes), message_count=self.messages_added,
+            # log_time never decreases in the file: the first and last are the least and greatest
+            message_end_time=self.last_log_time_ns, message_start_time=self.first_log_time_ns,
             metadata_count=len(self._metadata_indexes), schema_count=len(self._schemas))
         for opcode, records in ((Opcode.SCHEMA, self._schemas), (Opcode.CHANNEL, self._channels),
                                 (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
@@ -484,9 +481,6 @@ class _McapWriter:
             chunk_length=_WRITE_CHUNK.size + size, message_index_offsets=index_offsets,
             message_index_length=position - index_start, compression="", compressed_size=size,
             uncompressed_size=size)))
-        self._start_time = start if self._message_count == 0 else min(self._start_time, start)
-        self._end_time = max(self._end_time, end)
-        self._message_count += self._chunk_messages
         self._chunk = bytearray()
         self._chunk_entries = {}
         self._chunk_messages = 0
@@ -540,13 +534,13 @@ class BagWriter:
         self._schema_ids: dict[str, int] = {}
         self._definitions: dict[str, str] = {}
         self._topics: dict[str, _Topic] = {}
-        self._channel_ids: dict[str, int] = {}
+        self._channel_ids: dict[str, int] = {}     # topic -> its channel's id
         self._metadata: list[tuple[str, dict[str, str]]] = []
         self._closed = False
 
     def message_counts(self) -> dict[str, int]:
         """Messages written so far per topic (every added topic, zeros included)."""
-        return {name: self._mcap.channel_count(topic.channel_id) for name, topic in self._topics.items()}
+        return {name: self._mcap.channel_count(self._channel_ids[name]) for name in self._topics}
 
     @property
     def closed(self) -> bool:
@@ -582,8 +576,8 @@ class BagWriter:
             if not text:
                 raise ValueError(f"empty definition for {type_name!r} (item 10)")
             self._definitions[type_name] = text
-        entry = _Topic(topic, type_name, 0, [dict(profile) for profile in offered_qos], digest)
-        entry.channel_id = self._channel_ids[topic] = self._register(entry)
+        entry = _Topic(topic, type_name, [dict(profile) for profile in offered_qos], digest)
+        self._channel_ids[topic] = self._register(entry)
         self._topics[topic] = entry
 
     def write(self, topic: str, data: bytes, *, log_time_ns: int, publish_time_ns: int | None = None) -> None:
@@ -652,7 +646,7 @@ class BagWriter:
             self._mcap = self._start_mcap(summary_offsets=False)
             self._schema_ids.clear()
             for topic in self._topics.values():
-                topic.channel_id = self._channel_ids[topic.name] = self._register(topic)
+                self._channel_ids[topic.name] = self._register(topic)
             for name, record in self._metadata:
                 self._mcap.add_metadata(name, record)
         self._mcap.add_metadata(ROSBAG2_METADATA, {"serialized_metadata": _dump_yaml(self._rosbag2_metadata())})
@@ -702,7 +696,7 @@ class BagWriter:
                         "offered_qos_profiles": topic.offered_qos,
                         "type_description_hash": topic.type_hash,
                     },
-                    "message_count": self._mcap.channel_count(topic.channel_id),
+                    "message_count": self._mcap.channel_count(self._channel_ids[topic.name]),
                 }
                 for topic in self._topics.values()
             ],
