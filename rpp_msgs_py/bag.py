@@ -589,15 +589,12 @@ class BagWriter:
         """
         if self._closed:
             self._check_open()
-        if topic not in self._channel_ids:
-            raise ValueError(f"topic {topic!r} was not added")
-        if bytes(data[:4]) not in _CDR_HEADERS:
-            raise ValueError(f"{topic}: data does not start with a CDR encapsulation header")
         last = self._mcap.last_log_time_ns
-        if log_time_ns <= 0 or log_time_ns < last:
-            raise ValueError(f"{topic}: log time {log_time_ns} is not > 0 and >= {last}")
+        if log_time_ns < last:      # write_many would raise it to the last one
+            raise ValueError(f"{topic}: log time {log_time_ns} is not >= {last}")
         publish = log_time_ns if publish_time_ns is None else publish_time_ns
-        self._mcap.add_messages(((log_time_ns, topic, data, publish),), self._channel_ids)
+        for _, why in self._mcap.add_messages(((log_time_ns, topic, data, publish),), self._channel_ids):
+            raise ValueError(f"{topic}: {why}")
 
     def write_many(self, messages: Iterable[tuple[int, str, bytes, int]]) -> list[tuple[str, str]]:
         """Append messages given as (log time ns, topic, CDR bytes, publish time ns), in
