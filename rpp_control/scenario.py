@@ -28,6 +28,7 @@ from __future__ import annotations
 import copy
 import difflib
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -84,7 +85,13 @@ def scenario_dir() -> Path:
 
 
 def available_scenarios() -> list[str]:
-    return sorted(p.stem for p in scenario_dir().glob("*.yaml"))
+    """The built-in scenarios' names in the report's order: numbers compare as numbers
+    (``exp2`` before ``exp10``, ``exp8`` before ``exp8b``)."""
+    return sorted((p.stem for p in scenario_dir().glob("*.yaml")), key=_natural_key)
+
+
+def _natural_key(name: str) -> list[tuple[int, int | str]]:
+    return [(0, int(part)) if part.isdigit() else (1, part) for part in re.split(r"(\d+)", name) if part]
 
 
 @dataclass

@@ -36,6 +36,7 @@ import math
 import multiprocessing
 import os
 import re
+import textwrap
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -57,6 +58,8 @@ FIGURE_LABELS = {"final_error": "final |error|", "max_error": "max |error|", "ma
                  "saturated_steps": "saturated steps", "safe_behavior_steps": "safe-behaviour steps"}
 _SCALAR_UNITS = {"sim_time_s": "s", "wall_time_s": "s"}
 _INDEXED = re.compile(r"^(?P<key>.+)\[(?P<index>\d+)\]$")
+#: Characters per line of an axis label under the 7.5 in wide sweep figure.
+_LABEL_WIDTH = 88
 
 
 # --- variants ------------------------------------------------------------------------------
@@ -363,7 +366,8 @@ def _y_columns(rows: Sequence[Mapping[str, Any]], keys: Sequence[str]) -> list[s
 
 
 def _parameter_label(key: str) -> str:
-    """A swept parameter's axis label: its name and its spec's description (which gives the unit)."""
+    """A swept parameter's axis label: its name and its spec's description (which gives the
+    unit), wrapped to the figure's width."""
     from .harness import node_specs
 
     column = _INDEXED.sub(r"\g<key>", key)
@@ -374,7 +378,7 @@ def _parameter_label(key: str) -> str:
         description = node_specs(node)[name].description
     except (KeyError, ValueError):
         return key
-    return f"{key}\n({description})"
+    return "\n".join([key, *textwrap.wrap(f"({description})", width=_LABEL_WIDTH)])
 
 
 def plot(rows: Sequence[Mapping[str, Any]], x_key: str, y_keys: str | Sequence[str], path: str | Path) -> Path:

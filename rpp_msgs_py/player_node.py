@@ -80,7 +80,9 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from .bag import BagError, iter_bag_messages, message_class, open_summary
+from .bag import BagError
+from .bag_reader import iter_bag_messages, open_summary
+from .interfaces import message_class
 from .dds import configure_middleware
 from .stopping import StopRequest
 

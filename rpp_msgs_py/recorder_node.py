@@ -16,7 +16,7 @@ or SIGTERM close the file completely; after a SIGKILL, :func:`rpp_msgs_py.bag.re
 repairs it, losing at most the last ``flush_period`` + ``HOLD_S`` (item 28).
 
 What ran goes into the bag as MCAP Metadata records (see :mod:`rpp_msgs_py.bag`,
-:func:`~rpp_msgs_py.bag.read_run_metadata`): ``rpp.scenario`` from the read-only
+:func:`~rpp_msgs_py.bag_reader.read_run_metadata`): ``rpp.scenario`` from the read-only
 parameter ``run_metadata`` (the harness fills it), and one ``rpp.parameters./<node>``
 per node of the graph. The recorder asks every node it discovers (hidden ``_`` nodes
 excepted) for its parameters through the standard ``/<node>/list_parameters`` and
@@ -58,18 +58,9 @@ from rclpy.subscription import Subscription
 from rclpy.task import Future
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
-from rpp_msgs_py.bag import (
-    DEFAULT_CHUNK_SIZE,
-    LOST_METADATA,
-    PARAMETERS_METADATA_PREFIX,
-    SCENARIO_METADATA,
-    BagWriter,
-    message_class,
-    message_definition,
-    parameters_metadata,
-    qos_profile_to_dict,
-    type_hash_from_share,
-)
+from rpp_msgs_py.bag import (DEFAULT_CHUNK_SIZE, LOST_METADATA, PARAMETERS_METADATA_PREFIX, SCENARIO_METADATA, BagWriter,
+                             parameters_metadata, qos_profile_to_dict)
+from rpp_msgs_py.interfaces import message_class, message_definition, type_hash_from_share
 from rpp_msgs_py import batching, idle
 from rpp_msgs_py.dds import configure_middleware
 from rpp_msgs_py.params import refuse_unknown_parameters

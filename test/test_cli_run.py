@@ -1,16 +1,19 @@
 """``rpp run``: progress on a terminal for runs longer than a few seconds, quiet when its
-output is not a terminal (a pipe, a CI log); ``--from-bag`` runs a recorded scenario again.
+output is not a terminal (a pipe, a CI log); ``--from-bag`` runs a recorded scenario again;
+``rpp scenarios`` lists them in the report's order.
 (How a run stops under signals: ``test_faults.py``.)"""
 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 
-from rpp_control.cli import PROGRESS_MIN_S, _Progress
+from rpp_control.cli import PROGRESS_MIN_S, _Progress, main as rpp
+from rpp_control.scenario import scenario_dir
 from rpp_msgs_py.dds import DomainLease, localhost_env
 
 RPP = Path(sys.executable).with_name("rpp")
@@ -62,3 +65,12 @@ def test_a_run_from_a_bag_repeats_the_recorded_run_exactly(tmp_path, capsys):
             assert np.array_equal(a[key][field], b[key][field]), (key, field)
     assert main(["run", "--from-bag", str(first), "--bag", str(first)]) == 2          # never over the original
     assert "would write over it" in capsys.readouterr().err
+
+
+def test_rpp_scenarios_lists_every_scenario_in_the_reports_order(capsys):
+    assert rpp(["scenarios"]) == 0
+    names = [line.split()[0] for line in capsys.readouterr().out.splitlines()]
+    assert sorted(names) == sorted(p.stem for p in scenario_dir().glob("*.yaml"))
+    numbers = [int(re.match(r"exp(\d+)", name)[1]) for name in names if name.startswith("exp")]
+    assert len(numbers) >= 28 and numbers == sorted(numbers)       # exp2 before exp10
+    assert names.index("exp8_inverse_dynamics_no_gravity") < names.index("exp8b_inverse_dynamics_no_coriolis")

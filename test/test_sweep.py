@@ -17,7 +17,8 @@ import pytest
 from rpp_control.cli import main as rpp
 from rpp_control.offline import run_offline
 from rpp_control.scenario import Scenario
-from rpp_control.sweep import apply_variant, grid, plot, summary_row, sweep, write_csv
+from rpp_control.harness import node_specs
+from rpp_control.sweep import _parameter_label, apply_variant, grid, plot, summary_row, sweep, write_csv
 
 DURATION = 0.3
 IN_CONTACT = "rpp_sim.q0=[0.0, 0.0, 0.1]"      # x = 0.65 m: 5 cm beyond the wall at 0.6 m from t = 0
@@ -185,6 +186,15 @@ def test_csv_holds_every_row_and_figure_exactly(tmp_path):
     assert float(read[0]["final_q.d2"]) == rows[0]["final_q.d2"]   # every digit
     assert read[1]["final_q.d2"] == ""                             # a refused variant has no figures
     assert plot(rows, KP, ["final_error", "max_torque.d2"], tmp_path / "rows.svg").stat().st_size > 1000
+
+
+
+def test_a_long_parameter_description_wraps_under_the_plot_and_loses_no_word():
+    label = _parameter_label("rpp_sim.wall.stiffness")
+    name, *lines = label.splitlines()
+    assert name == "rpp_sim.wall.stiffness" and len(lines) >= 3      # the description is 290 characters
+    assert max(map(len, lines)) <= 88
+    assert " ".join(lines) == f"({node_specs('rpp_sim')['wall.stiffness'].description})"
 
 
 # --- the command line ------------------------------------------------------------------------------
