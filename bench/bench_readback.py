@@ -57,7 +57,7 @@ MODES = ("old", "new", "joint_states", "summary", "plot")
 
 def old_load_signals(bag: Path) -> dict[str, dict[str, Any]]:
     """load_signals before issue 12: every message of every topic deserialized with rclpy
-    (:func:`rpp_msgs_py.bag.read_bag`), then the arrays built from the objects. The copy the
+    (:func:`rpp_msgs_py.bag_reader.read_bag`), then the arrays built from the objects. The copy the
     tests check the new path against (``test/test_readback.py``), so both compare with one baseline."""
     sys.path.insert(0, str(ROOT / "test"))
     from test_readback import _old_load_signals
@@ -79,7 +79,7 @@ def child(mode: str, bag: Path) -> dict[str, Any]:
     from rpp_control.harness import RunResult, RunSignals, load_signals
     from rpp_control.plots import load_run
     from rpp_control.scenario import Scenario
-    from rpp_msgs_py.bag import RawBagReader, read_bag  # noqa: F401
+    from rpp_msgs_py.bag_reader import RawBagReader, read_bag  # noqa: F401
 
     scenario = Scenario.load(SCENARIO)
     with RawBagReader(bag) as reader:
@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(child(args.child[0], Path(args.child[1]))))
         return 0
 
-    from rpp_msgs_py.bag import RawBagReader
+    from rpp_msgs_py.bag_reader import RawBagReader
 
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="bench_readback_"))
     workdir.mkdir(parents=True, exist_ok=True)

@@ -182,7 +182,8 @@ class _Progress:
 
 def _scenario_of_bag(path: Path) -> "Scenario":
     """The scenario a bag records (its ``rpp.scenario`` metadata), to run it again."""
-    from rpp_msgs_py.bag import BagError, read_run_metadata
+    from rpp_msgs_py.bag import BagError
+    from rpp_msgs_py.bag_reader import read_run_metadata
 
     from .scenario import Scenario
 

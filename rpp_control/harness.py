@@ -47,7 +47,8 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from rpp_msgs_py import batching, cdr, convert, topics
-from rpp_msgs_py.bag import LOST_METADATA, BagError, RawBagReader, RawMessages, read_metadata
+from rpp_msgs_py.bag import LOST_METADATA, BagError
+from rpp_msgs_py.bag_reader import RawBagReader, RawMessages, read_metadata
 from rpp_msgs_py.dds import PARENT_VARIABLE, DomainLease, configure_middleware, localhost_env
 from rpp_msgs_py.executor import StreamExecutor
 from rpp_msgs_py.params import ParameterError, ParamSpec, did_you_mean
@@ -162,7 +163,7 @@ class _Rows:
     message count (grown if it was short): messages laid out as one already seen are
     decoded together straight from the chunk's bytes (:func:`~rpp_msgs_py.cdr.decode_batch`),
     any other one by itself, and one that is not CDR this codec reads through rclpy, as
-    :func:`~rpp_msgs_py.bag.read_bag` does. Rows end in read_bag's order (log time, then
+    :func:`~rpp_msgs_py.bag_reader.read_bag` does. Rows end in read_bag's order (log time, then
     file order: sorted at the end only if the bag's chunks overlap in time, else they come
     so); a message a subclass rejects leaves no row."""
 
@@ -262,7 +263,7 @@ class _Rows:
         """A message the codec does not read (e.g. big-endian CDR): through rclpy."""
         from rclpy.serialization import deserialize_message
 
-        from rpp_msgs_py.bag import message_class
+        from rpp_msgs_py.interfaces import message_class
 
         msg = deserialize_message(data, message_class(self.message_type))
         self.t[row] = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec

@@ -19,7 +19,7 @@ What kind of run a bag holds is read from its topics (the names of the controlle
 and state, the admittance state, the contact force); parameters (law, gains, wall) come, in
 increasing priority, from the nodes' defaults, the scenario (given, in the run metadata, or the
 built-in one the bag is named after), the run metadata
-(``rpp_msgs_py.bag.read_run_metadata``, when that exists) and the ``/parameter_events`` the
+(``rpp_msgs_py.bag_reader.read_run_metadata``) and the ``/parameter_events`` the
 recorder kept (every declaration and change, so live gain changes show as final values).
 """
 
@@ -152,17 +152,15 @@ class RunData:
 
 
 def _run_metadata(bag: Path) -> dict[str, Any] | None:
-    """``rpp_msgs_py.bag.read_run_metadata(bag)`` where the bag code has it (newer bags):
-    ``{"scenario": dict | None, "parameters": {node: {param: value}}}``; None otherwise."""
+    """:func:`rpp_msgs_py.bag_reader.read_run_metadata` of a complete bag, ``{"scenario":
+    dict | None, "parameters": {node: {param: value}}, ...}``; None when its records do not
+    decode (a bag another tool wrote), so that the scenario and /parameter_events stand alone."""
+    from rpp_msgs_py.bag_reader import read_run_metadata
+
     try:
-        from rpp_msgs_py.bag import read_run_metadata  # type: ignore[attr-defined]
-    except (ImportError, AttributeError):
+        return read_run_metadata(bag)
+    except ValueError:         # BagError, or a parameter value that is not JSON
         return None
-    try:
-        meta = read_run_metadata(bag)
-    except Exception:          # an older bag without the record, or one the reader refuses
-        return None
-    return meta if isinstance(meta, dict) else None
 
 
 def _scenario_from(spec: Any) -> Any:
@@ -246,7 +244,8 @@ def load_run(bag: str | Path, scenario: Any = None, *,
     that is truncated or whose bytes do not read back (a chunk failing its CRC) raises
     :class:`~rpp_msgs_py.bag.BagError`, one line with the recovery command."""
     from rpp_msgs_py import topics
-    from rpp_msgs_py.bag import BagError, first_messages, read_bag
+    from rpp_msgs_py.bag import BagError
+    from rpp_msgs_py.bag_reader import first_messages, read_bag
 
     from .harness import RunError, load_signals
     from .scenario import Scenario

@@ -1,7 +1,7 @@
 """Controller regression on a recorded run: ``rpp replay BAG --check [--set rpp_controller.<p>=<v>]``.
 
 A fresh controller, configured from the bag's metadata (the ``rpp.parameters./rpp_controller``
-record: its start-up parameters; see :func:`rpp_msgs_py.bag.read_run_metadata`), is fed the
+record: its start-up parameters; see :func:`rpp_msgs_py.bag_reader.read_run_metadata`), is fed the
 recorded inputs open loop, without DDS, and its commands are compared with the recorded
 ``/rpp/effort_command``. The computation is the controller node's control step
 (:meth:`~rpp_control.controller_node.ControllerNode._control`) on the pure core:
@@ -51,8 +51,9 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import MultiDOFJointTrajectory
 
 from rpp_msgs_py import cdr, convert, topics
-from rpp_msgs_py.bag import (BagError, iter_bag_messages, open_summary, read_metadata, read_parameter_changes,
-                             run_metadata_from_records)
+from rpp_msgs_py.bag import BagError
+from rpp_msgs_py.bag_reader import (iter_bag_messages, open_summary, read_metadata, read_parameter_changes,
+                                    run_metadata_from_records)
 
 from .controller_node import controller_config, controller_model, parameter_specs, waits_for_reference
 from .laws import RobotState

@@ -30,6 +30,7 @@ needs no rclpy.
 
   Live changes are in the bag's ``/parameter_events``.
 """
+
 from __future__ import annotations
 
 import fcntl
@@ -89,7 +90,6 @@ def corrupt_bag_error(path: str | Path, why: object) -> BagError:
     return BagError(f"{path} is corrupt ({reason}); recover its intact chunks with: {recovery_hint(path)}")
 
 
-
 def _duration(duration: Any) -> dict[str, int]:
     sec, nsec = divmod(int(duration.nanoseconds), 1_000_000_000)
     return {"sec": sec, "nsec": nsec}
@@ -137,7 +137,6 @@ def _open_exclusively(path: Path) -> IO[bytes]:
                        "refusing to touch it") from None
     os.ftruncate(fd, 0)
     return os.fdopen(fd, "wb")
-
 
 
 class BagWriter:

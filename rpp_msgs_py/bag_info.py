@@ -43,18 +43,9 @@ from typing import Any, Sequence
 
 import yaml
 
-from .bag import (
-    LOST_METADATA,
-    ROSBAG2_METADATA,
-    BagError,
-    ParameterChange,
-    RawBagReader,
-    open_summary,
-    read_metadata,
-    read_parameter_changes,
-    recover,
-    run_metadata_from_records,
-)
+from .bag import LOST_METADATA, ROSBAG2_METADATA, BagError, recover
+from .bag_reader import (ParameterChange, RawBagReader, open_summary, read_metadata, read_parameter_changes,
+                         run_metadata_from_records)
 from .topics import CARTESIAN_REFERENCE_COMMAND, EFFORT_COMMAND
 
 INDENT = 19  # rosbag2: "the longest info field plus one space"
@@ -123,7 +114,7 @@ def _effective_sim_times(path: Path, changes: list[ParameterChange],
     message sent in it is kept, so memory does not grow with the run's length."""
     import numpy as np
 
-    from .bag import RawBagReader
+    from .bag_reader import RawBagReader
     from .cdr import MessageError, decode_joint_state, joint_state_layout, layout_matches, stamps_ns
 
     order = sorted(range(len(changes)), key=lambda k: changes[k].publish_time)

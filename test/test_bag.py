@@ -36,16 +36,9 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rpp_msgs_py.bag import (
-    BagWriter,
-    message_class,
-    message_definition,
-    qos_profile_to_dict,
-    read_bag,
-    recover,
-    share_directory,
-    type_hash_from_share,
-)
+from rpp_msgs_py.bag import BagWriter, qos_profile_to_dict, recover
+from rpp_msgs_py.bag_reader import read_bag
+from rpp_msgs_py.interfaces import message_class, message_definition, share_directory, type_hash_from_share
 from rpp_msgs_py.dds import DomainLease, localhost_env
 
 MAGIC = bytes([0x89, 0x4D, 0x43, 0x41, 0x50, 0x30, 0x0D, 0x0A])

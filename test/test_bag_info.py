@@ -2,7 +2,7 @@
 
 - A harness run's bag carries the scenario (``rpp.scenario``) and every node's start-up
   parameters (``rpp.parameters./<node>``) as MCAP Metadata records, read back with the plain
-  ``mcap`` reader and with :func:`rpp_msgs_py.bag.read_run_metadata`; the bag still passes
+  ``mcap`` reader and with :func:`rpp_msgs_py.bag_reader.read_run_metadata`; the bag still passes
   :func:`test_bag.check_bag` (items 1-25, the metadata index item by item).
 - Recovery keeps the metadata records; an empty bag keeps them too.
 - ``rpp bag info`` (:func:`rpp_msgs_py.bag_info.main`) prints what ``ros2 bag info`` prints,
@@ -40,7 +40,8 @@ from rpp_control.harness import Harness
 from rpp_control.plots import plot_main
 from rpp_control.regression import check_main
 from rpp_control.scenario import Scenario
-from rpp_msgs_py.bag import BagWriter, read_run_metadata, recover
+from rpp_msgs_py.bag import BagWriter, recover
+from rpp_msgs_py.bag_reader import read_run_metadata
 from rpp_msgs_py.bag_info import format_file_size
 from rpp_msgs_py.bag_info import main as info_main
 from rpp_msgs_py.bag_info import recover_main

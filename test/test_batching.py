@@ -26,7 +26,8 @@ from std_msgs.msg import UInt8MultiArray
 from rpp_control.harness import Harness, RunError
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import batching
-from rpp_msgs_py.bag import LOST_METADATA, read_metadata
+from rpp_msgs_py.bag import LOST_METADATA
+from rpp_msgs_py.bag_reader import read_metadata
 from rpp_msgs_py.recorder_node import RecorderNode
 from rpp_msgs_py.topics import STREAM_QOS, WRENCH_QOS
 

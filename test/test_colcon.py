@@ -276,7 +276,7 @@ def test_installed_nodes_run_lockstep_and_record(workspace: Workspace) -> None:
     assert final["t"] == pytest.approx(expected_steps * RUN_DT_S, abs=1e-9)
     assert final["dropped_commands"] == 0
     assert recorder_code == 0
-    from rpp_msgs_py.bag import read_bag
+    from rpp_msgs_py.bag_reader import read_bag
     # every state, t = 0 ... duration (N steps, N + 1 states): the installed recorder missed nothing
     assert len(read_bag(bag)[topics.JOINT_STATES]) == expected_steps + 1
     assert f"run done after {expected_steps} steps" in sim_log

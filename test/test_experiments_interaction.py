@@ -53,7 +53,7 @@ from rpp_control.harness import RunResult
 from rpp_control.laws import LAWS
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics
-from rpp_msgs_py.bag import read_bag
+from rpp_msgs_py.bag_reader import read_bag
 from rpp_sim.model import RppModel
 from rpp_sim.simulator import Wall
 

@@ -16,7 +16,7 @@ from rpp_control.laws import AdaptiveState, RobotState
 from rpp_control.scenario import Scenario
 from rpp_control.trajectory import check_reachable, in_space
 from rpp_msgs_py import topics
-from rpp_msgs_py.bag import read_bag
+from rpp_msgs_py.bag_reader import read_bag
 from rpp_sim.model import Link1DofModel, RppModel
 
 MODEL = RppModel()
@@ -177,7 +177,7 @@ def test_exp12_estimate_names_and_the_link_model(rpp_harness):
     true parameters reproduces the torque the simulator applied (so the estimate targets
     the simulated plant)."""
     from rpp_msgs_py import topics
-    from rpp_msgs_py.bag import read_bag
+    from rpp_msgs_py.bag_reader import read_bag
 
     result = rpp_harness.run(Scenario.load("exp12a_adaptive_link_cubic"), duration=0.5)
     (_, first), *_ = read_bag(result.bag, [topics.CONTROLLER_STATE])[topics.CONTROLLER_STATE]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from rpp_msgs_py.bag import read_bag
+from rpp_msgs_py.bag_reader import read_bag
 from rpp_msgs_py.dds import DomainLease, localhost_env
 
 RPP = Path(sys.executable).with_name("rpp")

@@ -11,7 +11,7 @@ from rpp_control.controller_node import controller_config, parameter_specs
 from rpp_control.laws import LAWS, JointPDGravity, RobotState
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics
-from rpp_msgs_py.bag import read_bag
+from rpp_msgs_py.bag_reader import read_bag
 from rpp_sim.model import RppModel
 
 Q_D = np.array([0.3, -0.1, 0.1])

@@ -18,7 +18,7 @@ import pytest
 from rpp_control.harness import RunError
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import batching, topics
-from rpp_msgs_py.bag import read_bag
+from rpp_msgs_py.bag_reader import read_bag
 from rpp_sim.model import RppModel
 
 MODEL = RppModel()

@@ -160,7 +160,7 @@ def test_pause_resume_and_reset_services(rpp_harness):
 def test_publish_rates_thin_the_side_topics_and_are_checked_against_the_step_rate(rpp_harness):
     """Rates are in Hz of sim time, so the counts are exact; a rate above 1/dt is refused
     with the reason and the run keeps the old one."""
-    from rpp_msgs_py.bag import read_bag
+    from rpp_msgs_py.bag_reader import read_bag
 
     scenario = Scenario.load("exp1_joint_pd_step").with_overrides([
         "rpp_sim.publish_rate.contact_wrench=250", "rpp_sim.publish_rate.ee_pose=20",

@@ -139,13 +139,11 @@ def test_plot_main_writes_png_svg_pdf(rpp_harness, tmp_path: Path, capsys, monke
         assert "law impedance" in title and "kp [300, 1000, 300]" in title and "K 200 N/m" in title
         assert len(panels(fig, "h_e")) == 3 and len(panels(fig, "x")) == 3 and not panels(fig, "x_t")
 
-    import rpp_msgs_py.bag
-
     fig = plot_run(bag)
     check(fig)
-    if hasattr(rpp_msgs_py.bag, "read_run_metadata"):          # bags carry the scenario that ran
-        assert run_data(fig).sources[:2] == ["scenario: run metadata", "parameters: run metadata"]
-        assert run_data(fig).name == scenario.name and run_data(fig).description == scenario.description
+    # bags carry the scenario that ran
+    assert run_data(fig).sources[:2] == ["scenario: run metadata", "parameters: run metadata"]
+    assert run_data(fig).name == scenario.name and run_data(fig).description == scenario.description
     # without run metadata (older bags, or the reader missing): the recorded /parameter_events alone
     monkeypatch.setattr("rpp_control.plots._run_metadata", lambda bag: None)
     fig = plot_run(bag)

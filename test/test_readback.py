@@ -28,8 +28,9 @@ from rpp_control.harness import (JOINT_SIGNALS, SIGNAL_TOPICS, Harness, RunError
                                  load_signals)
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import bag_info, convert, topics
-from rpp_msgs_py import bag as bag_module
-from rpp_msgs_py.bag import BagWriter, ParameterChange, RawBagReader, first_messages, read_bag
+from rpp_msgs_py import bag_reader
+from rpp_msgs_py.bag import BagWriter
+from rpp_msgs_py.bag_reader import ParameterChange, RawBagReader, first_messages, read_bag
 from rpp_msgs_py.cdr import (JointStateCodec, WrenchStampedCodec, cartesian_reference_layout, decode_batch,
                              decode_wrench_stamped)
 
@@ -131,8 +132,8 @@ def test_first_messages_reads_the_first_of_each_topic_and_stops(run_bags, monkey
     every = read_bag(bag, [topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE, topics.ADMITTANCE_STATE])
     assert topics.ADMITTANCE_STATE not in every and len(every[topics.CONTROLLER_REFERENCE]) > 100
     yielded = []
-    original = bag_module.iter_bag_messages
-    monkeypatch.setattr(bag_module, "iter_bag_messages", lambda *a, **k: (yielded.append(m) or m
+    original = bag_reader.iter_bag_messages
+    monkeypatch.setattr(bag_reader, "iter_bag_messages", lambda *a, **k: (yielded.append(m) or m
                                                                           for m in original(*a, **k)))
     first = first_messages(bag, [topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE, topics.ADMITTANCE_STATE])
     assert set(first) == {topics.CONTROLLER_REFERENCE, topics.CONTROLLER_STATE}        # a topic not recorded: none

@@ -36,7 +36,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from rpp_msgs_py import bag_info
-from rpp_msgs_py.bag import LOST_METADATA, BagWriter, qos_profile_to_dict, read_bag, read_metadata, recover
+from rpp_msgs_py.bag import LOST_METADATA, BagWriter, qos_profile_to_dict, recover
+from rpp_msgs_py.bag_reader import read_bag, read_metadata
 from rpp_msgs_py.cdr import JointStateCodec, WrenchStampedCodec
 from rpp_msgs_py.dds import localhost_env
 from rpp_msgs_py.idle import can_leave_idle

@@ -51,7 +51,8 @@ from std_srvs.srv import Trigger
 from rpp_control.harness import Harness
 from rpp_control.regression import RegressionReport, assert_controller_unchanged, check_bag, check_main
 from rpp_control.scenario import Scenario
-from rpp_msgs_py.bag import message_class, read_bag
+from rpp_msgs_py.interfaces import message_class
+from rpp_msgs_py.bag_reader import read_bag
 from rpp_msgs_py.dds import DomainLease, localhost_env
 from rpp_msgs_py.player_node import main as replay_main
 from rpp_msgs_py.recorder_node import RecorderNode, drain

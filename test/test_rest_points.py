@@ -22,7 +22,7 @@ from scipy.optimize import brentq
 from rpp_control.rest_points import AXES, RestPrediction, predict_rest, predict_run
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics
-from rpp_msgs_py.bag import read_bag
+from rpp_msgs_py.bag_reader import read_bag
 from rpp_sim.model import RppModel
 from test_experiments_interaction import EXPERIMENTS, _nominal, _rest, _wall
 
