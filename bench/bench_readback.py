@@ -6,7 +6,7 @@ prints the wall time and the peak memory of a child process doing only the read:
 
 - ``old``: the path before issue 12 (kept here, :func:`old_load_signals`): read_bag
   deserializes every message of every topic into rclpy objects, then arrays are built;
-- ``new``: :func:`rpp_control.harness.load_signals`, every signal;
+- ``new``: :func:`rpp_control.results.load_signals`, every signal;
 - ``joint_states``: ``load_signals(bag, ["joint_states"])`` (what ``result.q`` reads);
 - ``summary``: :meth:`RunResult.summary` on a result whose signals are read lazily (what
   ``rpp run`` prints at the end of a run);
@@ -76,7 +76,7 @@ def child(mode: str, bag: Path) -> dict[str, Any]:
     and the size of the arrays obtained."""
     import numpy as np  # noqa: F401
 
-    from rpp_control.harness import RunResult, RunSignals, load_signals
+    from rpp_control.results import RunResult, RunSignals, load_signals
     from rpp_control.plots import load_run
     from rpp_control.scenario import Scenario
     from rpp_msgs_py.bag_reader import RawBagReader, read_bag  # noqa: F401

@@ -30,7 +30,7 @@ import numpy as np
 if TYPE_CHECKING:
     from rpp_sim.model import ArmModel
 
-    from .harness import RunResult
+    from .results import RunResult
     from .scenario import Scenario
 
 
@@ -198,7 +198,8 @@ def _scenario_of_bag(path: Path) -> "Scenario":
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .harness import Harness, RunError, check_run
+    from .harness import Harness, check_run
+    from .results import RunError
     from .scenario import Scenario
 
     if args.from_bag and args.scenario:
@@ -430,8 +431,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     run.set_defaults(func=cmd_run)
     model = sub.add_parser("model", help="print the kinematic and dynamic model at a state (HW1-HW5)")
-    model.add_argument("--q", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("THETA1", "D2", "D3"))
-    model.add_argument("--qdot", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("DTHETA1", "DD2", "DD3"))
+    model.add_argument("--q", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("THETA1", "D2", "D3"),
+                       help="joint positions: rad, m, m (default 0 0 0)")
+    model.add_argument("--qdot", nargs=3, type=float, default=[0.0, 0.0, 0.0], metavar=("DTHETA1", "DD2", "DD3"),
+                       help="joint velocities: rad/s, m/s, m/s (default 0 0 0)")
     model.add_argument("--robot", default=None, help="robot parameter YAML (default: config/robot.yaml)")
     model.add_argument("--base-parameters", action="store_true",
                        help="also print the identifiable (base) parameter combinations of the regressor (report 5.10)")

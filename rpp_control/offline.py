@@ -22,7 +22,7 @@ step by step, doing in order what the nodes do for each state:
 The values are the nodes' to the bit: the same float64 arithmetic on the same inputs
 (stamps rounded to the nanosecond, t = stamp * 1e-9, as on the graph), so q, qdot,
 commands and every recorded signal equal a lockstep DDS run's (``test/test_sweep.py``
-asserts it). The signals are the arrays :func:`rpp_control.harness.load_signals` reads from
+asserts it). The signals are the arrays :func:`rpp_control.results.load_signals` reads from
 a run's bag, with the same keys and shapes.
 
 Refused, with a one-line ValueError saying why (nothing offline could be exact about them):
@@ -58,7 +58,8 @@ from .admittance_node import AdmittanceConfig, admittance_config
 from .admittance_node import parameter_specs as admittance_specs
 from .controller_node import ControllerConfig, controller_config, controller_model, waits_for_reference
 from .controller_node import parameter_specs as controller_specs
-from .harness import RunResult, check_run
+from .harness import check_run
+from .results import RunResult
 from .laws import RobotState
 from .scenario import Scenario
 from .trajectory import CartesianReference, JointReference, Reference, check_reachable, in_space
@@ -154,7 +155,7 @@ class OfflineResult(RunResult):
     """What an offline run produced: the RunResult of a DDS run without a bag (``bag`` is
     None): ``status`` as the simulator reports it (status, steps, t, reason, counts; the
     real-time factor of the offline loop), the wall time of the loop, and the signals as
-    :func:`~rpp_control.harness.load_signals` reads them from a bag (``t``, ``q``,
+    :func:`~rpp_control.results.load_signals` reads them from a bag (``t``, ``q``,
     ``qdot``, ``effort``, ``command``, ``error``, ``q_d`` as properties). ``joint_names``
     and ``error_axes`` (the joints, or frame 0's x, y, z for an operational-space law) name
     the columns of the per-axis figures."""
@@ -182,7 +183,7 @@ class OfflineResult(RunResult):
 
 
 def _times(stamps: list[int]) -> np.ndarray:
-    """Stamps' times as :func:`rpp_control.harness.load_signals` reads them, sec + 1e-9 nanosec
+    """Stamps' times as :func:`rpp_control.results.load_signals` reads them, sec + 1e-9 nanosec
     (the same float64 operations, vectorised)."""
     sec, nanosec = np.divmod(np.array(stamps, dtype=np.int64), 1_000_000_000)
     return sec.astype(float) + 1e-9 * nanosec.astype(float) if stamps else np.array([])

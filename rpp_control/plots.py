@@ -1,6 +1,6 @@
 """``rpp plot BAG [-o FILE]``: the report's figure grid for the run a bag holds.
 
-:func:`plot_run` reads a run's MCAP bag (:func:`~rpp_control.harness.load_signals` plus a few
+:func:`plot_run` reads a run's MCAP bag (:func:`~rpp_control.results.load_signals` plus a few
 side topics) and returns a :class:`matplotlib.figure.Figure` (built without pyplot: no global
 state, any process, the Agg canvas when saved) laid out as the report's figures are: one column
 per joint (or per frame-0 axis), sim time on every x axis, one row per quantity:
@@ -59,7 +59,7 @@ _WALL: dict[str, Any] = dict(color="0.35", lw=1.0, ls=":")
 
 @dataclass
 class RunData:
-    """A run read back from its bag: signals (as :func:`~rpp_control.harness.load_signals`),
+    """A run read back from its bag: signals (as :func:`~rpp_control.results.load_signals`),
     topic names, end-effector positions, and what is known of its scenario and parameters.
 
     ``params`` maps node name (``rpp_sim``, ``rpp_controller``, ``rpp_admittance``) to its
@@ -240,14 +240,14 @@ def load_run(bag: str | Path, scenario: Any = None, *,
              signals: dict[str, dict[str, np.ndarray]] | None = None) -> RunData:
     """Read a run's bag. ``scenario`` (a Scenario, name or path) supplies the description and
     parameters where the bag's metadata does not; ``signals``, when the caller already has
-    them (a :class:`~rpp_control.harness.RunResult`'s), saves reading them again. A bag
+    them (a :class:`~rpp_control.results.RunResult`'s), saves reading them again. A bag
     that is truncated or whose bytes do not read back (a chunk failing its CRC) raises
     :class:`~rpp_msgs_py.bag.BagError`, one line with the recovery command."""
     from rpp_msgs_py import topics
     from rpp_msgs_py.bag import BagError
     from rpp_msgs_py.bag_reader import first_messages, read_bag
 
-    from .harness import RunError, load_signals
+    from .results import RunError, load_signals
     from .scenario import Scenario
 
     bag = Path(bag)

@@ -5,7 +5,7 @@ scenario as ``rpp run --set`` would; :func:`grid` makes the cartesian product of
 alternatives. :func:`sweep` runs each variant offline (:func:`rpp_control.offline.run_offline`:
 the nodes' laws and simulator step in a plain loop, bit for bit a lockstep DDS run) and
 returns one row per variant, in the variants' order: the variant's values, then the
-figures of :meth:`~rpp_control.harness.RunResult.summary` flattened per axis
+figures of :meth:`~rpp_control.results.RunResult.summary` flattened per axis
 (``final_error.theta1``, ``max_torque.d2``, ``final_q.d3``; ``final_error.x`` for an
 operational-space law), with ``status`` and ``reason``. A variant that fails (a diverging
 run, a refused value) gives a row with status ``failed``, the reason and NaN figures, and

@@ -6,7 +6,7 @@ hold; mcap.md items cited as "item N").
   the first of some topics, reading only the chunks that hold them.
 - :class:`RawBagReader` gives the CDR bytes of chosen topics chunk by chunk as numpy
   views, without a Python object per message: what reading a run back into arrays uses
-  (:func:`rpp_control.harness.load_signals`).
+  (:func:`rpp_control.results.load_signals`).
 - :func:`read_run_metadata` returns what ran: the scenario and every node's start-up
   parameters; :func:`read_parameter_changes` the live changes on ``/parameter_events``.
 

@@ -750,7 +750,7 @@ def test_writer_rejects_what_would_break_the_checklist(tmp_path: Path, case: str
 
 
 def test_an_unreadable_run_bag_is_a_run_error_naming_the_file(tmp_path):
-    from rpp_control.harness import RunError, load_signals
+    from rpp_control.results import RunError, load_signals
 
     for name, content in (("empty.mcap", b""), ("garbage.mcap", b"\x89MCAP0\r\n" + bytes(range(256)) * 4)):
         path = tmp_path / name

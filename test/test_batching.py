@@ -23,7 +23,8 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8MultiArray
 
-from rpp_control.harness import Harness, RunError
+from rpp_control.harness import Harness
+from rpp_control.results import RunError
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import batching
 from rpp_msgs_py.bag import LOST_METADATA

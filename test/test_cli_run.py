@@ -52,7 +52,7 @@ def test_a_run_from_a_bag_repeats_the_recorded_run_exactly(tmp_path, capsys):
     import numpy as np
 
     from rpp_control.cli import main
-    from rpp_control.harness import load_signals
+    from rpp_control.results import load_signals
 
     first, again = tmp_path / "first.mcap", tmp_path / "again.mcap"
     assert main(["run", "exp6_inverse_dynamics_quintic", "--duration", "0.6", "--in-process", "--bag", str(first),

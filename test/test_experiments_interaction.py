@@ -49,7 +49,7 @@ import pytest
 from scipy.optimize import brentq
 
 from rpp_control.admittance import AdmittanceGains
-from rpp_control.harness import RunResult
+from rpp_control.results import RunResult
 from rpp_control.laws import LAWS
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import topics

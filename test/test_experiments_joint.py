@@ -14,7 +14,7 @@ import pytest
 from scipy.optimize import fsolve
 from scipy.signal import lti, step
 
-from rpp_control.harness import RunResult
+from rpp_control.results import RunResult
 from rpp_control.scenario import Scenario
 from rpp_sim.model import RppModel
 

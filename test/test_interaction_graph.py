@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from rpp_control.harness import RunError
+from rpp_control.results import RunError
 from rpp_control.scenario import Scenario
 from rpp_msgs_py import batching, topics
 from rpp_msgs_py.bag_reader import read_bag

@@ -1,4 +1,4 @@
-"""Reading a run back (issue 12): :func:`rpp_control.harness.load_signals` decodes only the
+"""Reading a run back (issue 12): :func:`rpp_control.results.load_signals` decodes only the
 signals asked for, straight from the bag's CDR bytes into arrays, and gives what the old
 path gave, which deserialized every message of every topic into rclpy objects first
 (kept here, :func:`_old_load_signals`, as the reference).
@@ -23,12 +23,11 @@ from mcap.writer import IndexType, Writer
 from rclpy.serialization import deserialize_message, serialize_message
 from trajectory_msgs.msg import MultiDOFJointTrajectory, MultiDOFJointTrajectoryPoint
 
-from rpp_control import harness as harness_module
-from rpp_control.harness import (JOINT_SIGNALS, SIGNAL_TOPICS, Harness, RunError, RunResult, RunSignals,
-                                 load_signals)
+from rpp_control import results as results_module
+from rpp_control.harness import Harness
+from rpp_control.results import JOINT_SIGNALS, SIGNAL_TOPICS, RunError, RunResult, RunSignals, load_signals
 from rpp_control.scenario import Scenario
-from rpp_msgs_py import bag_info, convert, topics
-from rpp_msgs_py import bag_reader
+from rpp_msgs_py import bag_info, bag_reader, convert, topics
 from rpp_msgs_py.bag import BagWriter
 from rpp_msgs_py.bag_reader import ParameterChange, RawBagReader, first_messages, read_bag
 from rpp_msgs_py.cdr import (JointStateCodec, WrenchStampedCodec, cartesian_reference_layout, decode_batch,
@@ -147,8 +146,8 @@ def test_a_run_result_reads_only_the_signals_used(run_bags, monkeypatch):
     fresh = RunResult(result.scenario, result.bag, result.status, result.wall_time)   # signals: the bag's, lazily
     assert isinstance(fresh.signals, RunSignals) and fresh.signals.loaded == []
     decoded: list[str] = []
-    add = harness_module._Rows.add
-    monkeypatch.setattr(harness_module._Rows, "add", lambda self, batch: (decoded.append(self.topic),
+    add = results_module._Rows.add
+    monkeypatch.setattr(results_module._Rows, "add", lambda self, batch: (decoded.append(self.topic),
                                                                            add(self, batch))[1])
     summary = fresh.summary()
     assert sorted(fresh.signals.loaded) == ["controller_error", "effort_command"]
@@ -171,8 +170,8 @@ def test_only_the_requested_keys_are_decoded(run_bags, monkeypatch):
     monkeypatch.setattr(RawBagReader, "batches", lambda self, wanted: (asked.append(list(wanted)),
                                                                         batches(self, wanted))[1])
     layouts: list[tuple[str, ...]] = []
-    original = harness_module.cdr.decode_batch
-    monkeypatch.setattr(harness_module.cdr, "decode_batch",
+    original = results_module.cdr.decode_batch
+    monkeypatch.setattr(results_module.cdr, "decode_batch",
                         lambda layout, *a: (layouts.append(tuple(layout.fields)), original(layout, *a))[1])
     signals = load_signals(bag, keys=["joint_states"])
     assert list(signals) == ["joint_states"] and list(signals["joint_states"]) == ["t", "position", "velocity",
@@ -209,7 +208,7 @@ def test_a_cut_short_or_foreign_bag_is_a_run_error_naming_it(run_bags, tmp_path)
         with pytest.raises(RunError, match=re.escape(f"cannot read the bag {path}: ")):
             load_signals(path, ["joint_states"])
         with pytest.raises(RunError, match=re.escape(f"cannot read the bag {path}: ")):
-            harness_module._run_signals(path)          # what a finished run checks before returning lazily
+            results_module.run_signals(path)          # what a finished run checks before returning lazily
     with pytest.raises(RunError, match="rpp bag recover"):
         load_signals(tmp_path / "cut.mcap")
 
@@ -286,8 +285,8 @@ def test_odd_layouts_read_as_the_old_path_reads_them(tmp_path, monkeypatch):
     path = tmp_path / "odd.mcap"
     _write_odd_bag(path)
     through_rclpy: list[str] = []
-    store = harness_module._Rows._store_message
-    monkeypatch.setattr(harness_module._Rows, "_store_message",
+    store = results_module._Rows._store_message
+    monkeypatch.setattr(results_module._Rows, "_store_message",
                         lambda self, row, data: (through_rclpy.append(self.topic), store(self, row, data))[1])
     new, old = load_signals(path), _old_load_signals(path)
     assert through_rclpy.count(topics.CONTACT_WRENCH) == len(range(1, 600, 13))          # the big-endian ones
