@@ -20,7 +20,8 @@ and state, the admittance state, the contact force); parameters (law, gains, wal
 increasing priority, from the nodes' defaults, the scenario (given, in the run metadata, or the
 built-in one the bag is named after), the run metadata
 (``rpp_msgs_py.bag_reader.read_run_metadata``) and the ``/parameter_events`` the
-recorder kept (every declaration and change, so live gain changes show as final values).
+recorder kept (the live changes, and any declaration it received), so that live gain changes
+show as final values.
 """
 
 from __future__ import annotations
