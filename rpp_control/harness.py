@@ -109,12 +109,28 @@ def node_specs(node: str) -> dict[str, ParamSpec]:
 
 def check_run(scenario: Scenario, duration: float | None = None,
               bag: str | Path | None = None) -> tuple[Scenario, float]:
-    """Check a run before anything is written or started: every parameter of the scenario
-    (file and overrides) against its node's specs, an unknown name with the closest
-    known one, every value through its spec (integers become floats where floats are
-    meant, so that lists like ``[0, 0.5, 1]`` reach rcl and rclpy as floats), the duration
-    (the scenario's, or ``duration``: > 0 s) and the bag path. Returns the scenario with
-    coerced values and the duration; raises ValueError, one line naming what is wrong."""
+    """Check a run before anything is written or started: its parameters
+    (:func:`check_parameters`), then each node's complete values through the node's own
+    builders (:func:`rpp_control.offline.build_core`: what would make a node exit at
+    start-up, such as a gain list of the wrong size), and the bag path. Returns the
+    scenario with coerced values and the duration; raises ValueError, one line naming what
+    is wrong."""
+    from .offline import build_core      # offline builds on this module
+
+    checked, run_duration = check_parameters(scenario, duration)
+    build_core(checked, run_duration)
+    if bag is not None:
+        check_bag_path(Path(bag))
+    return checked, run_duration
+
+
+def check_parameters(scenario: Scenario, duration: float | None = None) -> tuple[Scenario, float]:
+    """Every parameter of the scenario (file and overrides) against its node's specs, an
+    unknown name with the closest known one, every value through its spec (integers become
+    floats where floats are meant, so that lists like ``[0, 0.5, 1]`` reach rcl and rclpy
+    as floats), and the duration (the scenario's, or ``duration``: > 0 s). Returns the
+    scenario with coerced values and the duration; raises ValueError, one line naming what
+    is wrong."""
     out = Scenario(scenario.name, scenario.duration, scenario.description, {}, scenario.source,
                    dict(scenario.overridden))
     for node in scenario.nodes:
@@ -141,8 +157,6 @@ def check_run(scenario: Scenario, duration: float | None = None,
     sim_limit = node_specs("rpp_sim")["duration"].maximum
     if sim_limit is not None and run_duration > sim_limit:
         raise ValueError(f"the run: duration must be <= {sim_limit:g} s (rpp_sim's limit), got {run_duration:g}")
-    if bag is not None:
-        check_bag_path(Path(bag))
     return out, run_duration
 
 

@@ -2,7 +2,7 @@
 
 ``run_offline(scenario)`` builds the simulator, the controller and, when the scenario
 names it, the admittance outer loop exactly as the nodes build them (the scenario
-checked by :func:`rpp_control.harness.check_run`, every parameter coerced by its node's
+checked by :func:`rpp_control.harness.check_parameters`, every parameter coerced by its node's
 spec, defaults filled in, then ``sim_config`` / ``controller_model`` / ``controller_config``
 / ``admittance_config``) and runs the lockstep loop of ``rpp_sim`` and ``rpp_controller``
 step by step, doing in order what the nodes do for each state:
@@ -58,7 +58,7 @@ from .admittance_node import AdmittanceConfig, admittance_config
 from .admittance_node import parameter_specs as admittance_specs
 from .controller_node import ControllerConfig, controller_config, controller_model, waits_for_reference
 from .controller_node import parameter_specs as controller_specs
-from .harness import check_run
+from .harness import check_parameters
 from .results import RunResult
 from .laws import RobotState
 from .scenario import Scenario
@@ -96,22 +96,15 @@ def _node_values(specs: list[Any], given: Mapping[str, Any]) -> dict[str, Any]:
     return {s.name: s.coerce(given[s.name] if s.name in given else s.default) for s in specs}
 
 
-def build_offline(scenario: Scenario | str, duration: float | None = None) -> OfflineCore:
-    """The simulator, controller and outer loop of ``scenario`` (a Scenario or a name),
-    for ``duration`` s (default: the scenario's). Checks as the harness does
-    (:func:`~rpp_control.harness.check_run`: unknown names with the closest known one, bad
-    values), then as the nodes' builders do; then refuses what cannot be reproduced
-    offline (see the module docstring). Raises ValueError, one line naming the reason."""
-    if isinstance(scenario, str):
-        scenario = Scenario.load(scenario)
-    checked, run_duration = check_run(scenario, duration)
+def build_core(checked: Scenario, run_duration: float) -> OfflineCore:
+    """The pieces of a run of ``checked`` (a scenario through
+    :func:`~rpp_control.harness.check_parameters`) for ``run_duration`` s, built by the
+    nodes' own builders from each node's complete values, as each node builds them at
+    start-up: what makes a node exit at once (a gain list of the wrong size, a reference
+    out of reach) raises here. Raises ValueError, one line naming the scenario and the node."""
     sim_values = _node_values(sim_specs(), checked.node_parameters("rpp_sim"))
     sim_values["duration"] = run_duration          # as the harness sets it
     ctrl_values = _node_values(controller_specs(), checked.node_parameters("rpp_controller"))
-    name = f"scenario '{checked.name}'"
-    if sim_values["mode"] != "lockstep":
-        raise ValueError(f"{name}: rpp_sim.mode is {sim_values['mode']}: a real-time run follows the wall clock "
-                         "and cannot be reproduced offline (run it over DDS with rpp run)")
     try:                      # the nodes' builders: their errors name the node, as ParameterTable's do
         node = "rpp_sim"
         check_step_related(sim_values)
@@ -129,7 +122,26 @@ def build_offline(scenario: Scenario | str, duration: float | None = None) -> Of
             core.admittance_values, core.admittance_model = adm_values, adm_model
             core.admittance = admittance_config(adm_values, adm_model)
     except (ValueError, LookupError, OSError) as exc:
-        raise ValueError(f"{name}: {node}: {exc}") from None
+        raise ValueError(f"scenario '{checked.name}': {node}: {exc}") from None
+    return core
+
+
+def build_offline(scenario: Scenario | str, duration: float | None = None) -> OfflineCore:
+    """The simulator, controller and outer loop of ``scenario`` (a Scenario or a name),
+    for ``duration`` s (default: the scenario's). Checks as the harness does
+    (:func:`~rpp_control.harness.check_parameters`: unknown names with the closest known
+    one, bad values), then as the nodes' builders do (:func:`build_core`); then refuses what
+    cannot be reproduced offline (see the module docstring). Raises ValueError, one line
+    naming the reason."""
+    if isinstance(scenario, str):
+        scenario = Scenario.load(scenario)
+    checked, run_duration = check_parameters(scenario, duration)
+    core = build_core(checked, run_duration)
+    sim_values, ctrl_values, config = core.sim_values, core.controller_values, core.config
+    name = f"scenario '{checked.name}'"
+    if sim_values["mode"] != "lockstep":
+        raise ValueError(f"{name}: rpp_sim.mode is {sim_values['mode']}: a real-time run follows the wall clock "
+                         "and cannot be reproduced offline (run it over DDS with rpp run)")
     wrench_every_step = sim_values["publish_rate.contact_wrench"] * sim_values["dt"] > 1.0 - 1e-9 \
         or sim_values["publish_rate.contact_wrench"] == 0.0
     readers = ([f"rpp_controller's law '{config.law.name}'"] if config.law.needs_wrench else []) \

@@ -20,6 +20,7 @@ parameter service, is refused with a message naming the parameter, the old value
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import time
@@ -202,6 +203,24 @@ def test_the_harness_refuses_unknown_names_of_a_scenario_before_anything_is_writ
     assert not any(rpp_harness.workdir.iterdir())
 
 
+@pytest.mark.parametrize("override, message", [
+    ("rpp_controller.inverse_dynamics.kp=[1, 2]",
+     "rpp_controller: inverse_dynamics.kp must have 3 values (or one for all), got 2"),
+    ("rpp_sim.q0=[0.0, 0.0]", "rpp_sim: q0 must have 3 values"),
+    ("rpp_admittance.k_pt=[1, 2]", "rpp_admittance: k_pt must have 3 values"),
+    ("rpp_controller.reference.waypoints=[0, 0, 0, 5, 0, 0, 0, 0, 0]",
+     "rpp_controller: reference.waypoints[1] reaches [5.0, 0.0, 0.0], outside the joint limits"),
+])
+def test_the_harness_refuses_what_a_node_would_exit_on_at_start_up_before_anything_is_written(rpp_harness, override,
+                                                                                             message):
+    """Values each right by its spec that the node's own builder refuses with the others: the
+    run is refused up front, in the node's words, instead of a node exiting once started."""
+    name = "exp16a_admittance_soft_wall" if "admittance" in override else "exp6_inverse_dynamics_quintic"
+    with pytest.raises(ValueError, match=re.escape(f"scenario '{name}': {message}")):
+        rpp_harness.start(Scenario.load(name).with_overrides([override]))
+    assert not any(rpp_harness.workdir.iterdir())
+
+
 # --- 2. mixed integer/float lists -------------------------------------------------------------
 MIXED = ["rpp_controller.inverse_dynamics.kp=[600, 380.5, 250]",
          "rpp_controller.reference.waypoints=[0, 0, 0, 0.3, -0.1, 0.1, 0.1, -0.05, 0]"]
@@ -361,6 +380,8 @@ CLI_CASES = [
     (["SCENARIO:unknown", ], "unknown parameter 'rpp_sim.dtt' (did you mean 'rpp_sim.dt'?)"),
     (["--set", "rpp_controller.joint_pd.kp=[0, x, 1]"], "parameter 'rpp_controller.joint_pd.kp': expected a number"),
     (["--set", "rpp_controller.controller=pid"], "parameter 'rpp_controller.controller': must be one of"),
+    (["--set", "rpp_controller.joint_pd.kp=[1,2]"],
+     "scenario 'exp1_joint_pd_step': rpp_controller: joint_pd.kp must have 3 values (or one for all), got 2"),
     (["--duration", "0.2", "--set", "rpp_sim.duration=0"], "rpp_sim.duration cannot be set by a scenario"),
     (["--set", "duration=0"], "duration must be a finite number of seconds > 0, got 0"),
     (["--duration", "0"], "duration must be a finite number of seconds > 0"),
