@@ -6,7 +6,8 @@ dynamic parameter) and options (:class:`OptionSpec`); the controller node declar
 ROS parameter per gain and option (``<law>.<name>``) from these specs, validates them
 with :meth:`ControlLaw.prepare` against its model, and calls :meth:`ControlLaw.compute`
 every state. Laws live by family: :mod:`.joint` (report 5.1-5.2), :mod:`.operational`
-(5.3-5.4), :mod:`.adaptive` (5.10).
+(5.3-5.4), :mod:`.interaction` (5.5, 5.6, 5.8, 5.9), :mod:`.adaptive` (5.10); the README's
+"Adding a control law" writes one and tests it against the simulated arm.
 """
 
 from __future__ import annotations
