@@ -8,6 +8,7 @@ by a tiny hand-written controller node (:class:`Peer`) on a leased domain."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -359,7 +360,10 @@ def test_a_second_simulator_on_the_domain_is_refused_naming_it(ros_context):
 
 def test_a_second_simulator_process_of_the_same_name_is_refused(ros_context):
     """Two `ros2 run rpp_control rpp_sim` on one domain: the in-process one, running, stops
-    naming /rpp_sim (the other node of that name); the process refuses to start."""
+    naming /rpp_sim (the other node of that name); the process refuses to start, or, when
+    discovery brought it the controller's endpoints a look of the graph before the running
+    simulator's (DDS gives no order; seen once in a full-suite run here), stops as soon as it
+    sees it, naming it too. Either way it exits with 1."""
     context, domain_id = ros_context
     sim, peer, executor = _graph(context, [Parameter("duration", value=60.0)], _gravity)
     proc = None
@@ -371,7 +375,10 @@ def test_a_second_simulator_process_of_the_same_name_is_refused(ros_context):
         _spin(executor, lambda: sim.finished, timeout=20.0)
         assert sim.status == "failed" and "/rpp_sim (another node of this very name)" in sim.reason, sim.reason
         out, _ = proc.communicate(timeout=20)
-        assert proc.returncode == 1 and "refusing to start" in out and "Traceback" not in out, out[-2000:]
+        refused = "refusing to start: another simulator" in out
+        stopped = re.search(r"run failed after \d+ steps .*: another simulator .*/rpp_sim \(another node of this "
+                            r"very name\); stopping", out)
+        assert proc.returncode == 1 and (refused or stopped) and "Traceback" not in out, out[-2000:]
     finally:
         if proc is not None and proc.poll() is None:
             proc.send_signal(signal.SIGINT)
