@@ -55,6 +55,7 @@ class Peer:
         self.policy = policy
         self.pub = self.node.create_publisher(JointState, topics.EFFORT_COMMAND, topics.STREAM_QOS)
         self.states: list[JointState] = []
+        self.received: list[float] = []          # time.monotonic() at each state's callback
         self.status: list[dict] = []
         self.diagnostics: list[DiagnosticStatus] = []
         self.node.create_subscription(JointState, topics.JOINT_STATES, self._on_state, topics.STREAM_QOS)
@@ -66,6 +67,7 @@ class Peer:
     def _on_state(self, msg: JointState) -> None:
         k = len(self.states)
         self.states.append(msg)
+        self.received.append(time.monotonic())
         effort = self.policy(k, msg) if self.policy is not None else None
         if effort is not None:
             self.send(effort, msg.header.stamp)
@@ -283,7 +285,9 @@ def test_scenarios_that_saturate_run_unsaturated_explicitly():
 def test_realtime_nan_stream_keeps_the_last_valid_command_then_the_safe_behaviour(ros_context):
     """One valid command (gravity compensation), then two NaN commands per state (a 2 kHz
     stream, all dropped): the valid one stays applied, unchanged, until command_timeout,
-    then the brake; the drops are counted and the arm stays quiet."""
+    then the brake; the drops are counted and the arm stays quiet. How many states the
+    peer receives in that time depends on the machine's load (one run here got 97 of
+    about 300), so the stretch is asserted by the wall time it lasts, with a margin."""
     context, _ = ros_context
     timeout, damping = 0.3, 50.0
     valid: list[np.ndarray] = []
@@ -304,8 +308,9 @@ def test_realtime_nan_stream_keeps_the_last_valid_command_then_the_safe_behaviou
         _spin(executor, lambda: len(peer.states) >= 5 + 1000 * timeout + 300)
         effort, qdot = peer.array("effort"), peer.array("velocity")
         held = np.flatnonzero(np.all(effort == valid[0], axis=1))
-        assert held.size > 100 and np.all(np.diff(held) == 1)      # one stretch, the valid command unchanged
+        assert held.size > 20 and np.all(np.diff(held) == 1)       # one stretch, the valid command unchanged
         after = np.arange(held[-1] + 1, len(effort))
+        assert peer.received[after[0]] - peer.received[held[0]] > 0.5 * timeout    # held until the timeout
         assert after.size > 100
         assert np.allclose(effort[after], -damping * qdot[after - 1], atol=1e-12)    # then the brake
         assert sim.dropped_commands >= 2 * (held.size - 2)
