@@ -17,7 +17,8 @@ Memory is the child's peak resident set (``ru_maxrss``), in total and above what
 imports alone took; the arrays' own size is shown next to it. Time is the best of
 ``--repeat`` reads (the machine may be shared: the figures are noisy, never asserted).
 While the runs are recorded, the resident set of every process of the run (simulator,
-controller, recorder) is sampled, to show it stays flat.
+controller, recorder) is sampled, to show it stays flat, and ``rpp run``'s own peak (its
+``ru_maxrss`` at exit: the run and its summary, what the user waits on) is held against the goal.
 
 The hour: by default a bag of 3.6 M /joint_states (one hour at 1 kHz) is synthesized
 with the recorder's writer (:class:`rpp_msgs_py.bag.BagWriter`) and read back (the old
@@ -49,6 +50,7 @@ sys.path.insert(0, str(ROOT))
 
 SCENARIO = "exp1_joint_pd_step"
 GOAL_TIME_S, GOAL_MB = 2.0, 150.0
+PEAK_PREFIX = "rpp run peak resident set kB: "
 T0_NS = 1_700_000_000_000_000_000
 MODES = ("old", "new", "joint_states", "summary", "plot")
 
@@ -189,7 +191,11 @@ def record(duration: float, bag: Path) -> dict[str, dict[str, float]]:
     env.pop("ROS_DOMAIN_ID", None)                     # rpp run leases a domain of its own
     bag.unlink(missing_ok=True)
     started = time.monotonic()
-    proc = subprocess.Popen([sys.executable, "-m", "rpp_control.cli", "run", SCENARIO, "--duration", str(duration),
+    # rpp run as its console script runs it, then its own peak resident set (the run and its summary)
+    run_then_peak = ("import resource, sys; from rpp_control.cli import main; code = main(sys.argv[1:]); "
+                     f"print({PEAK_PREFIX!r} + str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss), "
+                     "file=sys.stderr); sys.exit(code)")
+    proc = subprocess.Popen([sys.executable, "-c", run_then_peak, "run", SCENARIO, "--duration", str(duration),
                              "--bag", str(bag), "--json"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     sampler = RssSampler(proc.pid)
@@ -197,6 +203,9 @@ def record(duration: float, bag: Path) -> dict[str, dict[str, float]]:
     memory = sampler.stop()
     if proc.returncode != 0:
         raise RuntimeError(f"rpp run failed ({proc.returncode}):\n{err[-3000:]}")
+    peak_kb = [line[len(PEAK_PREFIX):] for line in err.splitlines() if line.startswith(PEAK_PREFIX)]
+    if peak_kb and "rpp run (harness)" in memory:
+        memory["rpp run (harness)"]["peak"] = int(peak_kb[-1]) / 1024.0     # exact, where the samples may miss it
     summary = json.loads(out[out.index("{"):])          # after the "running ..." line
     print(f"  recorded {bag.name}: {summary['steps']} steps in {time.monotonic() - started:.1f} s wall "
           f"(real-time factor {summary['real_time_factor']:.2f}), {bag.stat().st_size / 2**20:.1f} MiB", flush=True)
@@ -303,6 +312,11 @@ def main(argv: list[str] | None = None) -> int:
                 verdict = "meets" if f["time_s"] <= GOAL_TIME_S and f["peak_mb"] <= GOAL_MB else "misses"
                 print(f"  {mode:8s} {f['time_s']:7.3f} s, peak {f['peak_mb']:6.1f} MB "
                       f"({f['peak_mb'] - f['imports_mb']:.1f} MB above the imports): {verdict} the goal")
+        harness = memory.get("120 s", {}).get("rpp run (harness)")
+        if harness:      # the run and its summary, in the process a user waits on
+            verdict = "meets" if harness["peak"] <= GOAL_MB else "misses"
+            print(f"  rpp run  peak {harness['peak']:6.1f} MB over the whole run and its summary (its own ru_maxrss): "
+                  f"{verdict} the goal's memory")
         if "old" in goal and "new" in goal:
             new, old = goal["new"], goal["old"]
             above = (new["peak_mb"] - new["imports_mb"]) / max(old["peak_mb"] - old["imports_mb"], 1e-9)

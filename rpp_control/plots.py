@@ -32,11 +32,13 @@ import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence, cast
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence, cast
 
 import numpy as np
-from matplotlib.axes import Axes
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:      # matplotlib is imported where a figure is drawn: ``rpp run`` and the rest never load it
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 #: Output formats by file extension.
 FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
@@ -617,6 +619,8 @@ def _rows(run: RunData) -> list[Row]:
 
 def plot_loaded(run: RunData, *, width_per_column: float = 5.0, height_per_row: float = 2.5) -> Figure:
     """The figure grid for an already loaded run (see :func:`plot_run`)."""
+    from matplotlib.figure import Figure      # no pyplot: no global state, Agg for the file
+
     rows = _rows(run)
     ncols = len(run.joint_names) if run.space == "joint" else 3
     fig = Figure(figsize=(max(7.5, width_per_column * ncols), 1.3 + height_per_row * len(rows)), layout="constrained")

@@ -1,6 +1,6 @@
 """``rpp run``: progress on a terminal for runs longer than a few seconds, quiet when its
 output is not a terminal (a pipe, a CI log); ``--from-bag`` runs a recorded scenario again;
-``rpp scenarios`` lists them in the report's order.
+``rpp scenarios`` lists them in the report's order; a run never loads matplotlib.
 (How a run stops under signals: ``test_faults.py``.)"""
 
 from __future__ import annotations
@@ -65,6 +65,31 @@ def test_a_run_from_a_bag_repeats_the_recorded_run_exactly(tmp_path, capsys):
             assert np.array_equal(a[key][field], b[key][field]), (key, field)
     assert main(["run", "--from-bag", str(first), "--bag", str(first)]) == 2          # never over the original
     assert "would write over it" in capsys.readouterr().err
+
+
+_LOADED_AFTER_RUN_THEN_PLOT = """
+import json, sys
+from rpp_control.cli import main
+code = main(["run", "exp1_joint_pd_step", "--duration", "0.3", "--in-process", "--bag", sys.argv[1]])
+after_run = "matplotlib" in sys.modules
+from rpp_control.plots import plot_run
+plot_run(sys.argv[1])
+print(json.dumps({"code": code, "after_run": after_run, "after_plot": "matplotlib" in sys.modules}))
+"""
+
+
+def test_rpp_run_and_its_summary_never_import_matplotlib(tmp_path):
+    """Only drawing a figure imports matplotlib: ``rpp run`` (its parser holds ``rpp plot``
+    too) stays about 30 MB smaller, under issue 12's 150 MB with the summary read back."""
+    import json
+
+    with DomainLease() as domain:
+        env = {**localhost_env(domain), "ROS_DOMAIN_ID": str(domain)}
+        done = subprocess.run([sys.executable, "-c", _LOADED_AFTER_RUN_THEN_PLOT, str(tmp_path / "run.mcap")],
+                              env=env, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert done.returncode == 0, done.stdout + done.stderr
+    loaded = json.loads(done.stdout.strip().splitlines()[-1])
+    assert loaded == {"code": 0, "after_run": False, "after_plot": True}, loaded
 
 
 def test_rpp_scenarios_lists_every_scenario_in_the_reports_order(capsys):
